@@ -1,0 +1,333 @@
+"""Typed configuration: frozen dataclasses loaded from TOML with strict checking.
+
+Every stage describes its settings as a dataclass with a docstring under each field;
+:func:`from_dict` builds one from a TOML table, refusing unknown keys, wrong types and
+impossible values with a message that starts with the dotted key at fault.
+
+Example:
+    >>> cam = CameraConfig.from_dict({"preset": "small", "lens": {"focus_distance": 0.75}})
+    >>> cam.sensor.width, cam.lens.focus_distance
+    (320, 0.75)
+    >>> from_dict(LensConfig, {"focus_distance": 0.01})
+    Traceback (most recent call last):
+    ...
+    optisim.errors.ConfigError: focus_distance: must exceed the focal length (0.016 m), got 0.01
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+from .errors import ConfigError, OptisimError
+
+T = TypeVar("T")
+
+
+# ---------------------------------------------------------------------------------
+# Generic machinery
+
+
+def require(condition: bool, key: str, message: str) -> None:
+    """Raise :class:`ConfigError` ``"key: message"`` unless ``condition`` holds."""
+    if not condition:
+        raise ConfigError(f"{key}: {message}")
+
+
+def from_dict(cls: type[T], data: Any, where: str = "") -> T:
+    """Build dataclass ``cls`` from a mapping, checking keys, types and values.
+
+    Args:
+        cls: a dataclass type; a class defining its own ``from_dict(data, where)``
+            classmethod (for presets) is handed the table instead.
+        data: the table, e.g. from :func:`load_toml`.
+        where: dotted prefix for error messages (``"camera.lens."``).
+    """
+    own = cls.__dict__.get("from_dict")
+    if isinstance(own, classmethod):
+        return cls.from_dict(data, where)  # type: ignore[attr-defined]
+    return build(cls, data, where)
+
+
+def build(cls: type[T], data: Any, where: str = "") -> T:
+    """The generic part of :func:`from_dict`, for classes that pre-process their table."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where.rstrip('.') or 'config'}: expected a table, got {_describe(data)}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    for key in data:
+        if key not in names:
+            raise ConfigError(f"{where}{key}: unknown key (expected one of: {', '.join(names)})")
+    kwargs = {key: _coerce(hints[key], value, f"{where}{key}") for key, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        raise ConfigError(f"{where}{err}") from None
+
+
+def _describe(value: Any) -> str:
+    return f"{type(value).__name__} {value!r}" if not isinstance(value, Mapping) else "a table"
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for option in args:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(option, value, key)
+            except ConfigError as err:
+                errors.append(str(err))
+        raise ConfigError(errors[0] if errors else f"{key}: unexpected value {value!r}")
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key}: must be one of {', '.join(repr(a) for a in args)}, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {_describe(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {_describe(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {_describe(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {_describe(value)}")
+        return value
+    if tp is Path:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a path string, got {_describe(value)}")
+        return Path(value)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected an array, got {_describe(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: expected an array of {len(args)} values, got {len(value)}")
+        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected an array, got {_describe(value)}")
+        return [_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key}: expected a table, got {_describe(value)}")
+        return {str(k): _coerce(args[1], v, f"{key}.{k}") for k, v in value.items()}
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, f"{key}.")
+    raise TypeError(f"unsupported config type {tp!r} for {key}")
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain TOML/JSON-able form of a config (tuples become lists, paths strings)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, Mapping):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file; a missing or malformed file is a one-line :class:`OptisimError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise OptisimError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise OptisimError(f"{path}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise OptisimError(f"{path}: invalid TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise OptisimError(f"{path}: not a text file") from None
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``"a.b=value"`` into its key path and TOML-parsed value.
+
+    The value is read as a TOML value (``0.5``, ``true``, ``[1, 2]``, ``"s"``); a bare
+    word that is not valid TOML is taken as a string, so ``aperture=w`` works.
+    """
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise OptisimError(f"--set {text!r}: expected key=value, e.g. lens.focus_distance=0.5")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Return a copy of ``data`` with each ``key=value`` override applied (dotted keys)."""
+    result = _deep_copy(data)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = result
+        for part in path[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise OptisimError(f"--set {text!r}: {part} is not a table")
+            node = child
+        node[path[-1]] = value
+    return result
+
+
+def _deep_copy(data: Any) -> Any:
+    if isinstance(data, Mapping):
+        return {k: _deep_copy(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_deep_copy(v) for v in data]
+    return data
+
+
+# ---------------------------------------------------------------------------------
+# The camera
+
+
+@dataclasses.dataclass(frozen=True)
+class LensConfig:
+    """A thin lens whose aperture stop is the coded mask."""
+
+    focal_length: float = 0.016
+    """Focal length f, metres (the paper's 16 mm lens)."""
+    mask_diameter: float = 0.009
+    """Diameter D of the mask's frame, the 9 mm printed disc, metres. Eq. 1 uses
+    N = f / D: every mask's PSF is its frame scaled to the blur diameter s."""
+    focus_distance: float = 0.5
+    """Focus distance Z_f from the lens, metres; must exceed f (the paper's best: 0.5)."""
+
+    def __post_init__(self) -> None:
+        require(self.focal_length > 0, "focal_length", f"must be positive, got {self.focal_length}")
+        require(self.mask_diameter > 0, "mask_diameter", f"must be positive, got {self.mask_diameter}")
+        require(
+            self.focus_distance > self.focal_length,
+            "focus_distance",
+            f"must exceed the focal length ({self.focal_length:g} m), got {self.focus_distance:g}",
+        )
+
+    @property
+    def f_number(self) -> float:
+        """N = f / D of the mask frame."""
+        return self.focal_length / self.mask_diameter
+
+    @property
+    def sensor_distance(self) -> float:
+        """Lens-to-sensor distance v = f Z_f / (Z_f - f) that focuses at Z_f."""
+        return self.focal_length * self.focus_distance / (self.focus_distance - self.focal_length)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """The pixel array."""
+
+    width: int = 1280
+    """Pixels across (an IMX636-class event sensor has 1280)."""
+    height: int = 720
+    """Pixels down."""
+    pixel_pitch: float = 4.86e-6
+    """Pixel pitch, metres."""
+
+    def __post_init__(self) -> None:
+        require(self.width > 0, "width", f"must be a positive number of pixels, got {self.width}")
+        require(self.height > 0, "height", f"must be a positive number of pixels, got {self.height}")
+        require(self.pixel_pitch > 0, "pixel_pitch", f"must be positive, got {self.pixel_pitch}")
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """Active area (width, height) in metres."""
+        return self.width * self.pixel_pitch, self.height * self.pixel_pitch
+
+
+SENSOR_PRESETS: dict[str, SensorConfig] = {
+    # The paper's class of sensor at full resolution.
+    "full": SensorConfig(1280, 720, 4.86e-6),
+    # Same field of view, 4x fewer pixels each way: the CPU default for fast runs.
+    "small": SensorConfig(320, 180, 19.44e-6),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """The coded-aperture event camera: lens, sensor and design wavelength."""
+
+    lens: LensConfig = dataclasses.field(default_factory=LensConfig)
+    """The thin lens and its focus."""
+    sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    """The pixel array."""
+    wavelength: float = 850e-9
+    """Design wavelength, metres (the IR dot projector's 850 nm); sets diffraction."""
+
+    def __post_init__(self) -> None:
+        require(0 < self.wavelength < 1e-4, "wavelength", f"must be a wavelength in metres, got {self.wavelength}")
+
+    @classmethod
+    def preset(cls, name: str, **lens: float) -> CameraConfig:
+        """A camera with a named sensor preset (``full`` or ``small``) and lens overrides."""
+        if name not in SENSOR_PRESETS:
+            raise ConfigError(f"preset: unknown camera preset {name!r} (known: {', '.join(SENSOR_PRESETS)})")
+        return cls(lens=LensConfig(**lens), sensor=SENSOR_PRESETS[name])
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "") -> CameraConfig:
+        """Like :func:`from_dict`, plus a ``preset`` key whose sensor the table may amend."""
+        if not isinstance(data, Mapping):
+            return build(cls, data, where)
+        table = dict(data)
+        preset = table.pop("preset", None)
+        if preset is not None:
+            if preset not in SENSOR_PRESETS:
+                raise ConfigError(
+                    f"{where}preset: unknown camera preset {preset!r} (known: {', '.join(SENSOR_PRESETS)})"
+                )
+            sensor = to_dict(SENSOR_PRESETS[preset])
+            overrides = table.get("sensor", {})
+            if isinstance(overrides, Mapping):
+                sensor.update(overrides)
+                table["sensor"] = sensor
+        return build(cls, table, where)
+
+    @property
+    def focus_distance(self) -> float:
+        return self.lens.focus_distance
+
+    @property
+    def field_of_view(self) -> tuple[float, float]:
+        """Full horizontal and vertical field of view in radians (sensor at v)."""
+        v = self.lens.sensor_distance
+        w, h = self.sensor.size
+        return 2 * math.atan(w / (2 * v)), 2 * math.atan(h / (2 * v))
+
+    def with_focus(self, focus_distance: float) -> CameraConfig:
+        return dataclasses.replace(self, lens=dataclasses.replace(self.lens, focus_distance=focus_distance))
+
+    def with_preset(self, name: str) -> CameraConfig:
+        if name not in SENSOR_PRESETS:
+            raise ConfigError(f"preset: unknown camera preset {name!r} (known: {', '.join(SENSOR_PRESETS)})")
+        return dataclasses.replace(self, sensor=SENSOR_PRESETS[name])

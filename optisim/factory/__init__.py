@@ -1,0 +1,1 @@
+"""Dataset factory: event-frame banks, composed and rendered samples, sharded builds."""

@@ -1,0 +1,163 @@
+"""File output that never leaves a half-written file, and the formats shared by stages.
+
+Every writer goes through :func:`atomic_path` (one file) or :func:`atomic_dir` (a folder
+of outputs): the data is written under a hidden temporary name beside the target and
+renamed into place only when complete, so a crash or a bad input leaves nothing a
+reader could mistake for a result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import OptisimError
+
+
+def _temporary_sibling(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def ensure_writable_dir(directory: Path) -> None:
+    """Create ``directory`` (and parents) or fail with one line saying why."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OptisimError(f"{directory}: exists and is not a directory") from None
+    except OSError as err:
+        raise OptisimError(f"{directory}: cannot create output directory ({err.strerror})") from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise OptisimError(f"{directory}: output directory is not writable")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path to write; rename it onto ``path`` on success.
+
+    Example:
+        >>> import tempfile; d = Path(tempfile.mkdtemp())
+        >>> with atomic_path(d / "x.txt") as tmp:
+        ...     _ = tmp.write_text("hello")
+        >>> (d / "x.txt").read_text()
+        'hello'
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OptisimError(f"{path}: is a directory, expected a file path")
+    ensure_writable_dir(path.parent)
+    tmp = _temporary_sibling(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
+    """Yield a temporary directory; it replaces ``path`` as a whole on success."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OptisimError(f"{path}: exists and is not a directory")
+    if path.exists() and not overwrite:
+        raise OptisimError(f"{path}: already exists")
+    ensure_writable_dir(path.parent)
+    tmp = _temporary_sibling(path)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if path.exists():
+            old = _temporary_sibling(path)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write ``data`` as indented JSON, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise OptisimError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise OptisimError(f"{path}: not valid JSON ({err})") from None
+
+
+def stable_hash(data: Any) -> str:
+    """sha256 of the canonical JSON of ``data``: the cache key of anything derived."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+# ---------------------------------------------------------------------------------
+# OpenEXR
+
+
+def write_exr(path: str | Path, image: np.ndarray, channel: str = "Y", header: Mapping[str, Any] | None = None) -> None:
+    """Write a single-channel float32 image (H, W) as a ZIP-compressed scanline EXR.
+
+    ``Y`` is the luminance channel name every EXR reader shows as a grey image.
+    ``header`` adds string attributes (e.g. the depth in metres of a PSF).
+    """
+    import OpenEXR
+
+    image = np.ascontiguousarray(image, dtype=np.float32)
+    if image.ndim != 2:
+        raise ValueError(f"write_exr expects an (H, W) array, got shape {image.shape}")
+    hdr: dict[str, Any] = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (header or {}).items():
+        hdr[key] = str(value)
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(hdr, {channel: image}) as exr:
+            exr.write(str(tmp))
+
+
+def read_exr(path: str | Path, channel: str | None = None) -> np.ndarray:
+    """Read one channel of an EXR as float32 (H, W); the only channel if not named."""
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise OptisimError(f"{path}: no such file")
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            channels = exr.channels()
+            if channel is None:
+                if len(channels) != 1:
+                    raise OptisimError(f"{path}: has channels {sorted(channels)}; name the one to read")
+                channel = next(iter(channels))
+            if channel not in channels:
+                raise OptisimError(f"{path}: no channel {channel!r} (has {sorted(channels)})")
+            return np.asarray(channels[channel].pixels, dtype=np.float32)
+    except OptisimError:
+        raise
+    except Exception as err:  # OpenEXR raises bare RuntimeErrors for unreadable files
+        raise OptisimError(f"{path}: not a readable OpenEXR file ({err})") from None

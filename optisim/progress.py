@@ -1,0 +1,17 @@
+"""One progress bar style for every long-running stage."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import TypeVar
+
+from tqdm.auto import tqdm
+
+T = TypeVar("T")
+
+
+def progress(items: Iterable[T] | None = None, *, total: int | None = None, desc: str = "", unit: str = "it",
+             enabled: bool = True) -> tqdm:
+    """A tqdm bar on stderr showing count, rate and time left; ``enabled=False`` hides it."""
+    return tqdm(items, total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True,
+                smoothing=0.1, leave=True)
