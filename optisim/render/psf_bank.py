@@ -1,0 +1,186 @@
+"""PSF banks: one OpenEXR per depth for an aperture at a focus distance, plus bank.json.
+
+Layout of a bank directory::
+
+    bank.json            what it is (aperture, camera, focus, wavelength, depths, files...)
+    psf_0.300m.exr ...   one single-channel (Y) float32 PSF per depth, unit sum
+    contact_sheet.png    all PSFs side by side, for a look
+
+The directory appears whole or not at all (written under a temporary name).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..config import CameraConfig, to_dict
+from ..errors import OptisimError
+from ..io import atomic_dir, read_exr, read_json, write_exr, write_json
+from .psf import MASK_RESOLUTION, PSFSpec, analytic_psf, pupil_kernel, render_psfs
+from .sensor import MaskMount
+
+FORMAT = "optisim-psf-bank/1"
+
+
+def parse_depths(text: str) -> tuple[float, ...]:
+    """``"0.3:2.5:0.1"`` (start:stop:step, stop included) or ``"0.5,1,2"`` -> depths in metres."""
+    text = text.strip()
+    try:
+        if ":" in text:
+            parts = [float(p) for p in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if step <= 0:
+                raise OptisimError(f"--depths {text!r}: the step must be positive")
+            count = int(np.floor((stop - start) / step + 1e-9)) + 1
+            depths = tuple(round(start + i * step, 9) for i in range(max(count, 0)))
+        else:
+            depths = tuple(float(p) for p in text.split(",") if p.strip())
+    except ValueError:
+        raise OptisimError(f"--depths {text!r}: expected start:stop:step or a comma list of metres") from None
+    if not depths:
+        raise OptisimError(f"--depths {text!r}: the range is empty")
+    return depths
+
+
+def check_depths(depths: Sequence[float], camera: CameraConfig) -> None:
+    f = camera.lens.focal_length
+    bad = [d for d in depths if not np.isfinite(d) or d <= f]
+    if bad:
+        raise OptisimError(f"depth {bad[0]:g} m: every depth must exceed the focal length ({f:g} m)")
+
+
+def bank_name(aperture: str, focus_distance: float) -> str:
+    return f"{aperture}_zf{focus_distance:.2f}"
+
+
+def _depth_file(depth: float) -> str:
+    return f"psf_{depth:.3f}m.exr"
+
+
+def build_psf_bank(aperture, camera: CameraConfig, depths: Sequence[float], out_dir: str | Path, *,
+                   size: int = 129, spp: int = 64, seed: int = 0, renderer: str = "mitsuba",
+                   diffraction: bool = True, mount: MaskMount = MaskMount(), variant: str | None = None,
+                   on_depth: Callable[[], None] | None = None) -> Path:
+    """Compute and write the PSF bank of ``aperture`` (an :class:`~optisim.apertures.Aperture`).
+
+    Args:
+        camera: lens, focus distance and pixel pitch of the bank.
+        depths: metres, each > f.
+        out_dir: the bank directory (replaced as a whole if it exists).
+        size: PSF patch side in pixels (odd).
+        spp: light paths per patch pixel (``renderer="mitsuba"``).
+        seed: sampler seed.
+        renderer: ``"mitsuba"`` (light tracing through the coded-aperture sensor) or
+            ``"analytic"`` (the scaled-mask model).
+        diffraction: add the pupil's diffraction at ``camera.wavelength``.
+        mount: mask placement for the Mitsuba renderer.
+        variant: Mitsuba variant request ('auto', 'llvm', 'cuda', 'scalar').
+        on_depth: progress callback, called once per finished depth.
+    """
+    check_depths(depths, camera)
+    if size < 3 or size % 2 == 0:
+        raise OptisimError(f"--size {size}: must be an odd number of pixels >= 3")
+    if spp < 1:
+        raise OptisimError(f"--spp {spp}: must be at least 1")
+    spec = PSFSpec(camera, size=size, diffraction=diffraction)
+    mask = aperture.raster(MASK_RESOLUTION)
+    f_number = aperture.f_number(camera.lens.focal_length * 1e3)
+    kernel = pupil_kernel(spec, mask, f_number)
+    used_variant = None
+    if renderer == "mitsuba":
+        from .variant import use_variant
+
+        used_variant = use_variant(variant)
+        psfs = render_psfs(mask, spec, depths, spp=spp, seed=seed, mount=mount, kernel=kernel, on_depth=on_depth)
+    elif renderer == "analytic":
+        psfs = []
+        for depth in depths:
+            psfs.append(analytic_psf(mask, spec, depth, kernel=kernel))
+            if on_depth is not None:
+                on_depth()
+    else:
+        raise OptisimError(f"renderer {renderer!r}: expected 'mitsuba' or 'analytic'")
+
+    files = [_depth_file(d) for d in depths]
+    meta = {
+        "format": FORMAT,
+        "aperture": aperture.name,
+        "aperture_sha256": aperture.sha256,
+        "camera": to_dict(camera),
+        "focus_distance_m": camera.lens.focus_distance,
+        "focal_length_m": camera.lens.focal_length,
+        "f_number": camera.lens.f_number,
+        "aperture_f_number": f_number,
+        "wavelength_m": camera.wavelength,
+        "pixel_pitch_m": camera.sensor.pixel_pitch,
+        "size_px": size,
+        "depths_m": [float(d) for d in depths],
+        "files": files,
+        "normalisation": "unit sum over the patch",
+        "orientation": "row 0 top, column 0 left; beyond focus the mask as stored, in front rotated 180 deg",
+        "diffraction": "pupil Fraunhofer pattern convolved with the geometric PSF" if diffraction else "none",
+        "renderer": renderer,
+        "mount": to_dict(mount),
+        "spp": spp if renderer == "mitsuba" else None,
+        "seed": seed,
+        "variant": used_variant,
+        "optisim_version": __version__,
+    }
+    with atomic_dir(out_dir) as tmp:
+        for depth, name, psf in zip(depths, files, psfs):
+            write_exr(tmp / name, psf, header={"depth_m": f"{depth:.6f}", "aperture": aperture.name,
+                                                "focus_distance_m": f"{camera.lens.focus_distance:.6f}"})
+        write_json(tmp / "bank.json", meta)
+        contact_sheet(np.stack(psfs), list(depths), tmp / "contact_sheet.png",
+                      title=f"{aperture.name}, Z_f = {camera.lens.focus_distance:g} m")
+    return Path(out_dir)
+
+
+@dataclasses.dataclass(frozen=True)
+class PSFBank:
+    """A bank read back from disk."""
+
+    psfs: np.ndarray  # (D, S, S) float32
+    depths: np.ndarray  # (D,) metres
+    meta: dict
+
+
+def read_psf_bank(path: str | Path) -> PSFBank:
+    """Read a bank directory written by :func:`build_psf_bank`."""
+    path = Path(path)
+    meta = read_json(path / "bank.json")
+    if meta.get("format") != FORMAT:
+        raise OptisimError(f"{path}: not a PSF bank (bank.json format {meta.get('format')!r})")
+    psfs = np.stack([read_exr(path / name) for name in meta["files"]])
+    return PSFBank(psfs, np.asarray(meta["depths_m"], dtype=np.float64), meta)
+
+
+def contact_sheet(psfs: np.ndarray, depths: Sequence[float], path: Path, title: str = "", columns: int = 8) -> None:
+    """A PNG of PSFs side by side, each scaled to its own peak (gamma 0.5 to show tails)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    count = len(psfs)
+    cols = min(columns, count)
+    rows = int(np.ceil(count / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.75 * rows + 0.4), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, psf, depth in zip(axes.ravel(), psfs, depths):
+        ax.imshow(np.sqrt(psf / max(float(psf.max()), 1e-30)), cmap="inferno", vmin=0, vmax=1)
+        ax.set_title(f"{depth:.2f} m", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
