@@ -365,6 +365,10 @@ class Scaled(Trajectory):
         return self.base.poses(self.speed_factor * np.asarray(times, dtype=np.float64))
 
 
+#: The type to give a ``[motion]`` field in a config: ``from_dict(MotionConfig, table)``
+#: returns the trajectory that the table's ``kind`` names.
+MotionConfig = Trajectory
+
 TRAJECTORIES: dict[str, type[Trajectory]] = {
     "servo": ServoOscillation,
     "linear": LinearTranslation,

@@ -3,16 +3,18 @@ time scaling (Remark 2), the camera/projector rig and motion files."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from optisim.config import CameraConfig, to_dict
+from optisim.config import CameraConfig, from_dict, to_dict
 from optisim.errors import ConfigError, OptisimError
 from optisim.motion import (
     Keyframes,
     LinearTranslation,
+    MotionConfig,
     Pose,
     Rig,
     ServoOscillation,
@@ -308,3 +310,17 @@ def test_unknown_motion_spec_is_named():
         load_motion("wobble")
     with pytest.raises(OptisimError, match="no such file"):
         load_motion("missing.toml")
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+    """A config holding a trajectory, as a dataset recipe does."""
+
+    motion: MotionConfig = dataclasses.field(default_factory=ServoOscillation)
+
+
+def test_motion_config_fields_dispatch_on_kind():
+    recipe = from_dict(Recipe, {"motion": {"kind": "linear", "velocity": [0, 0, 1]}})
+    assert recipe.motion == LinearTranslation(velocity=(0.0, 0.0, 1.0))
+    with pytest.raises(ConfigError, match="^motion.velocity"):
+        from_dict(Recipe, {"motion": {"kind": "linear", "velocity": [0, 1]}})
