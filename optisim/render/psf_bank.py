@@ -163,12 +163,18 @@ def read_psf_bank(path: str | Path) -> PSFBank:
 
 
 def contact_sheet(psfs: np.ndarray, depths: Sequence[float], path: Path, title: str = "", columns: int = 8) -> None:
-    """A PNG of PSFs side by side, each scaled to its own peak (gamma 0.5 to show tails)."""
+    """A PNG of PSFs side by side, each scaled to its own peak (gamma 0.5 to show tails),
+    all cropped to the square that holds the largest."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    size = psfs.shape[-1]
+    support = np.argwhere(psfs.max(axis=0) > 1e-3 * psfs.max())
+    half = int(np.abs(support - size // 2).max()) + 3 if len(support) else size // 2
+    c = size // 2
+    psfs = psfs[:, max(c - half, 0):c + half + 1, max(c - half, 0):c + half + 1]
     count = len(psfs)
     cols = min(columns, count)
     rows = int(np.ceil(count / cols))
@@ -176,7 +182,8 @@ def contact_sheet(psfs: np.ndarray, depths: Sequence[float], path: Path, title: 
     for ax in axes.ravel():
         ax.axis("off")
     for ax, psf, depth in zip(axes.ravel(), psfs, depths):
-        ax.imshow(np.sqrt(psf / max(float(psf.max()), 1e-30)), cmap="inferno", vmin=0, vmax=1)
+        ax.imshow(np.sqrt(psf / max(float(psf.max()), 1e-30)), cmap="inferno", vmin=0, vmax=1,
+                  interpolation="nearest")
         ax.set_title(f"{depth:.2f} m", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)

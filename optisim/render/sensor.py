@@ -73,9 +73,10 @@ class _SensorSpec:
     mask: np.ndarray  # (n, n) transmission in [0, 1]
     mount: MaskMount
     to_world: np.ndarray  # 4x4 camera-to-world
+    pinhole: bool = False
 
 
-def sensor_dict(camera: CameraConfig, mask: np.ndarray, *, mount: MaskMount = MaskMount(),
+def sensor_dict(camera: CameraConfig, mask: np.ndarray | None, *, mount: MaskMount = MaskMount(),
                 to_world: np.ndarray | None = None, spp: int = 64, seed: int = 0,
                 sample_border: bool = False) -> dict:
     """The Mitsuba dict of a coded-aperture sensor (the variant must be set first).
@@ -83,7 +84,9 @@ def sensor_dict(camera: CameraConfig, mask: np.ndarray, *, mount: MaskMount = Ma
     Args:
         camera: lens, sensor and focus.
         mask: (n, n) transmission raster of the mask over its frame's bounding square,
-            e.g. ``load_aperture("w").raster(256)``.
+            e.g. ``load_aperture("w").raster(256)``; ``None`` makes an ideal pinhole
+            camera (every ray through the lens centre, radiance measured as is): the
+            sharp reference image of a scene.
         mount: pupil or physical placement.
         to_world: 4x4 camera-to-world pose (OpenCV frames); identity by default.
         spp: samples per pixel (``path``) or light paths per pixel (``ptracer``).
@@ -91,7 +94,8 @@ def sensor_dict(camera: CameraConfig, mask: np.ndarray, *, mount: MaskMount = Ma
         sample_border: let the film collect splats that land outside it (for ptracer
             images whose PSF reaches beyond the border).
     """
-    mask = np.asarray(mask, dtype=np.float32)
+    pinhole = mask is None
+    mask = np.ones((1, 1), np.float32) if mask is None else np.asarray(mask, dtype=np.float32)
     if mask.ndim != 2 or mask.shape[0] != mask.shape[1]:
         raise ValueError(f"mask must be a square (n, n) raster, got shape {mask.shape}")
     if not np.all(np.isfinite(mask)) or mask.min() < 0 or mask.sum() <= 0:
@@ -99,7 +103,7 @@ def sensor_dict(camera: CameraConfig, mask: np.ndarray, *, mount: MaskMount = Ma
     register_sensor()
     key = f"spec{next(_counter)}"
     pose = np.eye(4) if to_world is None else np.asarray(to_world, dtype=np.float64)
-    _SPECS[key] = _SensorSpec(camera, mask, mount, pose)
+    _SPECS[key] = _SensorSpec(camera, mask, mount, pose, pinhole)
     return {
         "type": "coded_aperture",
         "spec": key,
@@ -162,6 +166,7 @@ def _make_sensor_class():
             self.open_area = float(spec.mask.sum()) * cell_area  # m^2 of the openings
             self.frame_area = math.pi * frame**2 / 4
             self.physical = mount.mode == "physical"
+            self.pinhole = spec.pinhole
             v = cam.lens.sensor_distance
             w, h = cam.sensor.width, cam.sensor.height
             p = cam.sensor.pixel_pitch
@@ -213,7 +218,10 @@ def _make_sensor_class():
             ys = (sample2.y - 0.5) * self.sensor_h
             focus_p = mi.Point3f(xs * self.zf / self.v, ys * self.zf / self.v, self.zf)
             m = self._sample_mask(sample3, active)
-            if not self.physical:
+            if self.pinhole:
+                aperture_p = mi.Point3f(0.0, 0.0, 0.0)
+                weight = mi.Float(1.0)
+            elif not self.physical:
                 aperture_p = mi.Point3f(m.x, m.y, 0.0)
                 weight = self.open_area / self.frame_area
             else:
@@ -241,7 +249,11 @@ def _make_sensor_class():
             ds = dr.zeros(mi.DirectionSample3f)
             active = active & (ref.z > self.f * 1.0001)
             m = self._sample_mask(sample, active)
-            if not self.physical:
+            if self.pinhole:
+                aperture_p = mi.Point3f(0.0, 0.0, 0.0)
+                area_factor = mi.Float(1.0)
+                pdf_area = mi.Float(1.0)
+            elif not self.physical:
                 aperture_p = mi.Point3f(m.x, m.y, 0.0)
                 area_factor = self.open_area / self.frame_area
                 pdf_area = 1.0 / self.open_area  # per unit lens area, binary mask
@@ -277,7 +289,9 @@ def _make_sensor_class():
             ds.d = (ds.p - it.p) * inv_dist
             ds.dist = dist
             ds.n = self.to_world @ mi.Normal3f(0, 0, 1)
-            ds.pdf = dr.select(valid, pdf_area * dist * dist * inv_ct, 0.0)
+            # a pinhole is a delta in position: its pdf is 1, as for Mitsuba's perspective camera
+            solid_angle_pdf = pdf_area if self.pinhole else pdf_area * dist * dist * inv_ct
+            ds.pdf = dr.select(valid, solid_angle_pdf, 0.0)
             ds.delta = False
             weight = dr.select(valid, importance * inv_dist * inv_dist * area_factor, 0.0)
             return ds, mi.Spectrum(weight)
@@ -309,7 +323,8 @@ def _make_sensor_class():
 
         def to_string(self):
             cam = self.spec.camera
-            return (f"CodedApertureSensor[mode={self.spec.mount.mode}, f={cam.lens.focal_length}, "
+            mode = "pinhole" if self.pinhole else self.spec.mount.mode
+            return (f"CodedApertureSensor[mode={mode}, f={cam.lens.focal_length}, "
                     f"Z_f={cam.lens.focus_distance}, {cam.sensor.width}x{cam.sensor.height}]")
 
     return CodedApertureSensor

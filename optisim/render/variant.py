@@ -111,13 +111,38 @@ def choose_variant(requested: str | None = None) -> str:
     return variant
 
 
+def render_threads() -> int:
+    """CPU threads for Mitsuba's LLVM backend: ``OPTISIM_THREADS``, default 1.
+
+    One thread per process makes a render a pure function of its seed: with several
+    threads, the order of floating-point splat additions varies from run to run and so
+    do the last bits of the image. Parallelism comes from worker processes instead.
+    """
+    raw = os.environ.get("OPTISIM_THREADS", "1")
+    try:
+        threads = int(raw)
+    except ValueError:
+        raise OptisimError(f"OPTISIM_THREADS={raw!r}: expected a number of threads") from None
+    if threads < 1:
+        raise OptisimError(f"OPTISIM_THREADS={raw!r}: expected at least 1")
+    return threads
+
+
 def use_variant(requested: str | None = None) -> str:
     """Select and activate the variant (see :func:`choose_variant`); returns its name."""
     variant = choose_variant(requested)
+    import drjit as dr
     import mitsuba as mi
 
     if variant not in mi.variants():
         raise OptisimError(f"variant {variant!r} is not in this Mitsuba build (has {', '.join(mi.variants())})")
     if mi.variant() != variant:
         mi.set_variant(variant)
+    if variant.startswith("llvm_") and dr.thread_count() != render_threads():
+        dr.set_thread_count(render_threads())
     return variant
+
+
+def default_preset(variant: str) -> str:
+    """Camera preset for a variant: full resolution on the GPU, the small one on the CPU."""
+    return "full" if variant.startswith("cuda_") else "small"

@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ...config import build, require
-from ...errors import ConfigError, OptisimError
+from ...errors import ConfigError
 from ...motion import Pose, rotation_about, rotation_from_euler
 from .texture import TextureConfig
 
@@ -292,6 +292,10 @@ class Mesh(SceneObject):
         require(self.file != Path(), "file", "missing: the mesh file to load")
         require(self.file.is_file(), "file", f"no such file: {self.file}")
         _positive(self.scale, "scale")
+        self._read()  # a broken file is reported when the scene loads, not when it renders
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        return _read_mesh(self.file.resolve(), self.file.stat().st_mtime_ns)
 
     @property
     def pose(self) -> Pose:
@@ -301,7 +305,7 @@ class Mesh(SceneObject):
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World-space vertices (N, 3) float64, faces (M, 3) int64 and texture
         coordinates (N, 2) float64."""
-        vertices, faces, uv = _read_mesh(self.file.resolve(), self.file.stat().st_mtime_ns)
+        vertices, faces, uv = self._read()
         world = self.pose.apply(vertices * (UNITS[self.units] * self.scale))
         if uv is None:
             uv = _projected_uv(world)
@@ -325,9 +329,10 @@ def _read_mesh(path: Path, mtime_ns: int) -> tuple[np.ndarray, np.ndarray, np.nd
     try:
         mesh = trimesh.load(path, force="mesh", process=False)
     except Exception as err:  # trimesh raises many types for unreadable files
-        raise OptisimError(f"{path}: cannot read the mesh ({err})") from None
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ConfigError(f"file: cannot read the mesh {path} ({reason})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise OptisimError(f"{path}: the file holds no triangles")
+        raise ConfigError(f"file: {path} holds no triangles")
     uv = getattr(mesh.visual, "uv", None)
     uv = None if uv is None or len(uv) != len(mesh.vertices) else np.asarray(uv, dtype=np.float64)
     vertices = np.asarray(mesh.vertices, dtype=np.float64)

@@ -1,0 +1,149 @@
+"""Rendering frames: the scene lit by the dot projector, seen by the coded-aperture camera.
+
+:class:`FrameRenderer` loads one Mitsuba scene and keeps it: moving the camera or the
+projector between frames changes opaque parameters only, so the kernels compiled for
+the first frame are reused for every later one (the speed of motion sequences rests on
+this). Every frame is rendered with the same sampler seed, so Monte Carlo noise is
+frozen onto the light paths and moves with the scene instead of flickering, which
+would fire spurious events.
+
+The default integrator is Mitsuba's particle tracer (``ptracer``): light paths start
+at the projector's dots, bounce once off the scene and connect to the sensor through
+a sample of the mask, so every path lands on the image of a dot. Camera-ray path
+tracing (``path``) is available but sees a tiny dot behind a large blur only rarely.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+from ..config import CameraConfig, require
+from .camera import pixel_centres, pixel_directions
+from .projector import ProjectorConfig, ambient_dict, dot_texture, mitsuba_transform, projector_dict, projector_frame
+from .sensor import MaskMount, sensor_dict
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """How frames are rendered."""
+
+    integrator: Literal["ptracer", "path"] = "ptracer"
+    """``ptracer`` (light tracing from the projector: clean dots) or ``path``."""
+    spp: int = 64
+    """Samples per pixel: light paths per pixel for ``ptracer``, camera rays for ``path``."""
+    max_depth: int = 2
+    """Longest path in vertices; 2 = one bounce (projector -> surface -> camera); 3 adds
+    one inter-reflection."""
+    seed: int = 0
+    """Sampler seed, the same for every frame of a sequence."""
+    mask_resolution: int = 256
+    """Raster resolution of the mask the sensor samples."""
+    mount: MaskMount = dataclasses.field(default_factory=MaskMount)
+    """Where the mask sits in the lens."""
+    variant: str = "auto"
+    """Mitsuba variant: ``auto`` (CUDA if it works, else LLVM), ``cuda``, ``llvm``, ``scalar``."""
+
+    def __post_init__(self) -> None:
+        require(self.spp >= 1, "spp", f"must be at least 1, got {self.spp}")
+        require(self.max_depth >= 2, "max_depth", f"must be at least 2 (one bounce), got {self.max_depth}")
+        require(self.mask_resolution >= 8, "mask_resolution", f"must be at least 8, got {self.mask_resolution}")
+
+
+class FrameRenderer:
+    """A loaded scene whose camera and projector poses change from frame to frame.
+
+    Args:
+        shapes: Mitsuba shape dicts (e.g. from :func:`optisim.render.scene.scene_shapes`).
+        camera: lens, focus and sensor.
+        mask: (n, n) transmission raster of the aperture, or ``None`` for an ideal
+            pinhole (the sharp image).
+        projector: the dot projector.
+        render: integrator, samples, seed, mount.
+        camera_pose: initial 4x4 camera-to-world (OpenCV frames).
+        projector_pose: initial 4x4 projector-to-world.
+    """
+
+    def __init__(self, shapes: dict[str, dict], camera: CameraConfig, mask: np.ndarray | None, projector: ProjectorConfig,
+                 render: RenderConfig, camera_pose: np.ndarray, projector_pose: np.ndarray,
+                 texture: np.ndarray | None = None) -> None:
+        import mitsuba as mi
+
+        from .variant import use_variant
+
+        self.variant = use_variant(render.variant)
+        self.camera = camera
+        self.render_config = render
+        scene: dict = {
+            "type": "scene",
+            "integrator": {"type": render.integrator, "max_depth": render.max_depth},
+            "sensor": sensor_dict(camera, mask, mount=render.mount, to_world=camera_pose, spp=render.spp,
+                                  seed=render.seed),
+            "projector": projector_dict(projector, projector_pose, dot_texture(projector) if texture is None else texture),
+        }
+        if (ambient := ambient_dict(projector)) is not None:
+            scene["ambient"] = ambient
+        for name in shapes:
+            if name in scene:
+                raise ValueError(f"shape name {name!r} clashes with a scene element")
+        scene.update(shapes)
+        self.scene = mi.load_dict(scene)
+        self.sensor = self.scene.sensors()[0]
+        self.params = mi.traverse(self.scene)
+        self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
+
+    def set_poses(self, camera_pose: np.ndarray, projector_pose: np.ndarray) -> None:
+        """Move camera and projector (4x4 poses) for the next frame; nothing recompiles."""
+        self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
+        self.sensor.set_pose(self.camera_pose)
+        self.params["projector.to_world"] = mitsuba_transform(projector_frame(projector_pose))
+        self.params.update()
+
+    def render(self) -> np.ndarray:
+        """The (H, W) float32 linear intensity image at the current poses."""
+        import mitsuba as mi
+
+        cfg = self.render_config
+        image = mi.render(self.scene, seed=cfg.seed, spp=cfg.spp)
+        return np.array(image, dtype=np.float32)[..., 0]
+
+    def depth(self) -> np.ndarray:
+        """(H, W) float32 z-depth along each pixel's chief ray; 0 where nothing is hit."""
+        return depth_map(self.scene, self.camera, self.camera_pose)
+
+
+def depth_map(scene, camera: CameraConfig, camera_pose: np.ndarray) -> np.ndarray:
+    """Ground-truth z-depth of a loaded Mitsuba scene through each pixel centre."""
+    import mitsuba as mi
+
+    d_local = pixel_directions(camera, pixel_centres(camera)).reshape(-1, 3)
+    norm = np.linalg.norm(d_local, axis=1)
+    pose = np.asarray(camera_pose, dtype=np.float64)
+    d_world = (d_local / norm[:, None]) @ pose[:3, :3].T
+    origin = np.broadcast_to(pose[:3, 3], d_world.shape)
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(origin[:, i])) for i in range(3)]),
+                   mi.Vector3f(*[mi.Float(np.ascontiguousarray(d_world[:, i])) for i in range(3)]))
+    si = scene.ray_intersect(ray)
+    t = np.array(si.t, dtype=np.float64)
+    hit = np.array(si.is_valid(), dtype=bool)
+    z = np.where(hit, t / norm, 0.0)  # chief-ray directions have z = 1 before normalising
+    return z.reshape(camera.sensor.height, camera.sensor.width).astype(np.float32)
+
+
+def scene_renderer(scene, camera: CameraConfig, mask: np.ndarray | None, projector: ProjectorConfig,
+                   render: RenderConfig, rig, trajectory=None, t: float = 0.0,
+                   texture: np.ndarray | None = None) -> FrameRenderer:
+    """A :class:`FrameRenderer` for a :class:`~optisim.render.scene.Scene` with the rig at
+    time ``t`` of ``trajectory`` (the rest pose when there is none)."""
+    from ..motion import LinearTranslation
+    from .scene import scene_shapes
+    from .variant import use_variant
+
+    use_variant(render.variant)  # shapes are built with the variant's types
+    if trajectory is None:
+        trajectory = LinearTranslation(velocity=(0.0, 0.0, 0.0))
+    return FrameRenderer(scene_shapes(scene), camera, mask, projector, render,
+                         rig.camera_pose(trajectory, t).matrix, rig.projector_pose(trajectory, t).matrix,
+                         texture=texture)
