@@ -110,6 +110,7 @@ BOX = '[objects.box]\ntype = "box"\ndistance = 1.0\n'
         ('[objects.pole]\ntype = "cylinder"\ndistance = 1\nheight = "tall"\n', [], "objects.pole.height: expected a number"),
         ('[objects.w]\ntype = "plane"\ndistance = 1\nnormal = [0, 0, 0]\n', [], "objects.w.normal: must not be the zero vector"),
         ('[objects.rock]\ntype = "mesh"\nfile = "nowhere.obj"\n', [], "objects.rock.file: no such file"),
+        ('[objects.rock]\ntype = "mesh"\nfile = "scene.toml"\n', [], "objects.rock.file: cannot read the mesh"),
         ("[objects]\nbox = 3\n", [], "objects.box: expected a table"),
         (BOX + "[clutter]\ncount = -1\n", [], "clutter.count: must be non-negative"),
         (BOX + "[clutter]\ndepth_range = [0.3, 0.31]\n", [], "clutter.depth_range: too shallow"),
