@@ -9,8 +9,13 @@ Example:
     >>> w = load_aperture("w")
     >>> w.raster(64).shape
     (64, 64)
+    >>> check_printability(w).printable
+    True
 """
 
 from .core import BUILTIN_APERTURES, Aperture, aperture_dir, load_aperture
+from .mesh import export_stl
+from .printability import PrintProblem, PrintReport, check_printability
 
-__all__ = ["BUILTIN_APERTURES", "Aperture", "aperture_dir", "load_aperture"]
+__all__ = ["BUILTIN_APERTURES", "Aperture", "PrintProblem", "PrintReport", "aperture_dir", "check_printability",
+           "export_stl", "load_aperture"]

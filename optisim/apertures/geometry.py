@@ -17,10 +17,13 @@ CIRCLE_TOLERANCE_MM = 1e-4
 
 
 def circle_segments(radius: float, tolerance: float = CIRCLE_TOLERANCE_MM) -> int:
-    """Number of chords that keep a polygon within ``tolerance`` of a circle."""
+    """Number of chords that keep a polygon within ``tolerance`` of a circle.
+
+    A multiple of 4, so that the polygon's bounding box is the circle's.
+    """
     if radius <= tolerance:
         return 8
-    return max(8, math.ceil(math.pi / math.acos(1 - tolerance / radius)))
+    return 4 * max(2, math.ceil(math.pi / math.acos(1 - tolerance / radius) / 4))
 
 
 def disc(radius: float, centre: tuple[float, float] = (0.0, 0.0)) -> Polygon:
