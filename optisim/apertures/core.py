@@ -96,7 +96,7 @@ def load_aperture(name_or_path: str | Path) -> Aperture:
             SVG, unsupported SVG feature, or a mask with no open area.
     """
     text = str(name_or_path)
-    if isinstance(name_or_path, str) and text in BUILTIN_APERTURES:
+    if text in BUILTIN_APERTURES:
         path = aperture_dir() / f"{text}.svg"
     else:
         path = Path(name_or_path).expanduser()

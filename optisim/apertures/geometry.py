@@ -68,7 +68,7 @@ def coverage_raster(geom: BaseGeometry, n: int, extent_mm: float, supersample: i
     if n < 1 or supersample < 1:
         raise ValueError(f"raster size and supersampling must be positive, got n={n}, supersample={supersample}")
     rows = n * supersample
-    out = np.zeros((rows, n + 1), dtype=np.float64)
+    out = np.zeros((n, n + 1), dtype=np.float64)  # scanlines accumulate into their pixel row
     segments = boundary_segments(geom)
     if len(segments):
         # Pixel units: u along x from the left edge, v along y down from the top edge.
@@ -89,12 +89,11 @@ def coverage_raster(geom: BaseGeometry, n: int, extent_mm: float, supersample: i
         order = np.lexsort((x, row))
         row, x = row[order], x[order]
         # Crossings alternate in/out along each scanline (rings of a valid polygon).
-        a, b, r = x[0::2], x[1::2], row[0::2]
-        _add_spans(out, r, a, -1.0)
-        _add_spans(out, r, b, +1.0)
+        a, b, pixel_row = x[0::2], x[1::2], row[0::2] // supersample
+        _add_spans(out, pixel_row, a, -1.0 / supersample)
+        _add_spans(out, pixel_row, b, +1.0 / supersample)
         out = np.cumsum(out[:, ::-1], axis=1)[:, ::-1]
-    coverage = out[:, :n].reshape(n, supersample, n).mean(axis=1)
-    return np.clip(coverage, 0.0, 1.0).astype(np.float32)
+    return np.clip(out[:, :n], 0.0, 1.0).astype(np.float32)
 
 
 def _add_spans(acc: np.ndarray, row: np.ndarray, x: np.ndarray, sign: float) -> None:

@@ -7,6 +7,7 @@ disc lying in z from 0 to its thickness (+z towards the sensor).
 from __future__ import annotations
 
 import math
+import numbers
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ def export_stl(aperture: Aperture, path: str | Path, diameter_mm: float = 9.0, t
 
     path = Path(path)
     for value, what in ((diameter_mm, "disc diameter"), (thickness_mm, "thickness"), (nozzle_mm, "nozzle width")):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
             raise OptisimError(f"the {what} must be a positive number of millimetres, got {value}")
     if path.suffix.lower() != ".stl":
         raise OptisimError(f"{path}: the output must be an .stl file")
@@ -90,7 +91,8 @@ def read_mesh_mask(path: Path) -> tuple[BaseGeometry, float]:
     try:
         mesh = trimesh.load(str(path), force="mesh")
     except Exception as err:  # trimesh raises many types for unreadable files
-        raise OptisimError(f"{path}: not a readable mesh ({type(err).__name__}: {str(err)[:80]})") from None
+        detail = " ".join(str(err).split())[:80]
+        raise OptisimError(f"{path}: not a readable mesh ({type(err).__name__}: {detail})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise OptisimError(f"{path}: the mesh has no triangles")
     triangles = np.asarray(mesh.triangles)[:, :, :2]

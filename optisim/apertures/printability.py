@@ -16,6 +16,7 @@ The printed part is the opaque disc minus the openings. It fails when
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -190,7 +191,7 @@ def without_slivers(region: BaseGeometry) -> BaseGeometry:
 
 
 def _require_positive(value: float, what: str) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
         raise OptisimError(f"the {what} must be a positive number of millimetres, got {value}")
 
 

@@ -91,7 +91,10 @@ def read_svg_mask(data: bytes, source: str, frame_diameter_mm: float = 9.0) -> S
         return SvgMask(EMPTY, frame_diameter_mm)
     _check_unsupported_properties(root, root_props, source)
     props.update({k: v for k, v in root_props.items() if k in _INHERITED})
-    painter.walk_children(root, _root_matrix(root, source), _resolve_inherit(props, root_props))
+    ctm = _root_matrix(root, source)
+    if "transform" in root.attrib:  # SVG 2 allows a transform on the root
+        ctm = ctm @ parse_transform(root.get("transform"), f"{source}: <svg>")
+    painter.walk_children(root, ctm, _resolve_inherit(props, root_props))
     return SvgMask(painter.result(), frame_diameter_mm)
 
 
@@ -173,12 +176,10 @@ def _opacity(text: str, el: ET.Element, source: str) -> float:
     return min(max(value, 0.0), 1.0)
 
 
-def _length(el: ET.Element, name: str, source: str, default: float | None = 0.0) -> float:
-    """A length attribute in user units (absolute units convert at 96 user units per inch)."""
-    text = el.get(name)
+def _length(el: ET.Element, name: str, source: str, default: float = 0.0, text: str | None = None) -> float:
+    """A length (attribute ``name``, or ``text``) in user units; absolute units convert at 96 per inch."""
+    text = el.get(name) if text is None else text
     if text is None:
-        if default is None:
-            raise OptisimError(f"{source}: {_describe(el)} lacks the required attribute {name}")
         return default
     match = _LENGTH.match(text)
     unit = match.group(2).lower() if match else None
@@ -377,7 +378,7 @@ class _Painter:
             self.paint(fill_region(rings, rule), fill)
         stroke = _paint_kind(props["stroke"], props, props["stroke-opacity"], el, "stroke", self.source)
         if stroke is not None:
-            self.paint(_stroke_region(subpaths, ctm, props, what), stroke)
+            self.paint(_stroke_region(subpaths, ctm, props, el, self.source), stroke)
 
 
 def _paint_kind(value: str, props: dict[str, str], opacity: str, el: ET.Element, what: str,
@@ -459,15 +460,16 @@ def fill_region(rings: list[np.ndarray], rule: str = "nonzero") -> BaseGeometry:
 
 
 def _stroke_region(subpaths: list[tuple[np.ndarray, bool]], ctm: np.ndarray, props: dict[str, str],
-                   what: str) -> BaseGeometry:
+                   el: ET.Element, source: str) -> BaseGeometry:
     """The area a stroke covers: each subpath buffered by half the width in local units."""
+    what = f"{source}: {_describe(el)}"
     if props["stroke-dasharray"] not in ("none", ""):
         raise OptisimError(f"{what} has a dashed stroke; dashes are not supported (convert the stroke to a path)")
+    width = _length(el, "stroke-width", source, text=props["stroke-width"])
     try:
-        width = float(props["stroke-width"].removesuffix("px"))
         miter = float(props["stroke-miterlimit"])
     except ValueError:
-        raise OptisimError(f"{what} has a bad stroke-width or stroke-miterlimit") from None
+        raise OptisimError(f"{what} has a bad stroke-miterlimit {props['stroke-miterlimit']!r}") from None
     caps = {"butt": "flat", "round": "round", "square": "square"}
     joins = {"miter": "mitre", "round": "round", "bevel": "bevel"}
     if props["stroke-linecap"] not in caps or props["stroke-linejoin"] not in joins:
