@@ -20,7 +20,7 @@ ROOT = 'width="9mm" height="9mm" viewBox="-4.5 -4.5 9 9"'
 
 def region(body: str, root: str = ROOT):
     data = f'<svg xmlns="http://www.w3.org/2000/svg" {root}>{body}</svg>'.encode()
-    return read_svg_mask(data, "test.svg").open_region
+    return read_svg_mask(data, "test.svg")
 
 
 def flip(points) -> Polygon:

@@ -127,8 +127,7 @@ def _load_cached(path_text: str, mtime_ns: int, size: int) -> Aperture:
     builtin = path.parent == aperture_dir() and path.stem in BUILTIN_APERTURES
     source = path.name if builtin else str(path)
     if path.suffix.lower() == ".svg":
-        mask = read_svg_mask(data, source, FRAME_DIAMETER_MM)
-        region, frame = mask.open_region, mask.frame_diameter_mm
+        region, frame = read_svg_mask(data, source), FRAME_DIAMETER_MM
     else:
         from .mesh import read_mesh_mask
 

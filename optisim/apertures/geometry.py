@@ -38,6 +38,12 @@ def polygons(geom: BaseGeometry) -> list[Polygon]:
     return [p for p in shapely.get_parts(geom) if isinstance(p, Polygon) and not p.is_empty]
 
 
+def as_polygonal(geom: BaseGeometry) -> BaseGeometry:
+    """Only the areal parts of a geometry: a Polygon when there is one, else a MultiPolygon."""
+    parts = polygons(geom)
+    return parts[0] if len(parts) == 1 else shapely.MultiPolygon(parts)
+
+
 def boundary_segments(geom: BaseGeometry) -> np.ndarray:
     """All edges (m, 2, 2) of the rings of a polygonal geometry."""
     segments = []

@@ -25,7 +25,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ..errors import OptisimError
 from .core import Aperture
-from .geometry import disc, polygons
+from .geometry import as_polygonal, disc, polygons
 
 #: Geometric tolerance, mm: features thinner than this are numerical residue of
 #: flattening curves (0.1 um chords), not part of the design. Far below any nozzle.
@@ -185,9 +185,7 @@ def printed_region(aperture: Aperture, diameter_mm: float, *, bridge_mm: float |
 def without_slivers(region: BaseGeometry) -> BaseGeometry:
     """A region less its parts thinner than :data:`TOLERANCE_MM` (an opening by half of it)."""
     half = TOLERANCE_MM / 2
-    opened = region.buffer(-half, join_style="mitre").buffer(half, join_style="mitre")
-    parts = polygons(opened)
-    return parts[0] if len(parts) == 1 else shapely.MultiPolygon(parts)
+    return as_polygonal(region.buffer(-half, join_style="mitre").buffer(half, join_style="mitre"))
 
 
 def _require_positive(value: float, what: str) -> None:

@@ -23,7 +23,6 @@ import math
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -35,6 +34,7 @@ from shapely.geometry import LinearRing, LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from ..errors import OptisimError
+from .geometry import as_polygonal
 
 #: Largest distance, mm, between a curve and the polygon that replaces it.
 FLATTEN_TOLERANCE_MM = 1e-4
@@ -59,23 +59,16 @@ _LENGTH = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*([a-z%]*
 _TRANSFORM = re.compile(r"\s*(matrix|translate|scale|rotate|skewX|skewY)\s*\(([^)]*)\)\s*,?", re.I)
 
 
-@dataclass(frozen=True)
-class SvgMask:
-    """What an SVG mask file holds, in millimetres with y up and the origin at its centre."""
-
-    open_region: BaseGeometry
-    """Union of the open (light) paint left after all shapes are painted in order."""
-    frame_diameter_mm: float
-    """Diameter of the mask's frame disc (9 mm, centred on the viewBox centre)."""
-
-
-def read_svg_mask(data: bytes, source: str, frame_diameter_mm: float = 9.0) -> SvgMask:
-    """Parse an SVG document and paint it into the open region of a mask.
+def read_svg_mask(data: bytes, source: str) -> BaseGeometry:
+    """Parse an SVG document and paint it: the open region of the mask.
 
     Args:
         data: the file's bytes.
         source: the file name, used in error messages.
-        frame_diameter_mm: diameter of the frame disc centred on the viewBox centre.
+
+    Returns:
+        The openings as a (Multi)Polygon in millimetres: origin at the viewBox centre,
+        x right, y up.
 
     Raises:
         OptisimError: unsafe or malformed XML, or an SVG feature the mask model cannot
@@ -84,18 +77,16 @@ def read_svg_mask(data: bytes, source: str, frame_diameter_mm: float = 9.0) -> S
     root = _parse_xml(data, source)
     if _local(root.tag) != "svg":
         raise OptisimError(f"{source}: the root element is <{_local(root.tag)}>, not <svg>")
-    painter = _Painter(source)
-    props = dict(_INITIAL)
     root_props = _own_properties(root, source)
     if root_props.get("display") == "none":
-        return SvgMask(EMPTY, frame_diameter_mm)
+        return EMPTY
     _check_unsupported_properties(root, root_props, source)
-    props.update({k: v for k, v in root_props.items() if k in _INHERITED})
     ctm = _root_matrix(root, source)
     if "transform" in root.attrib:  # SVG 2 allows a transform on the root
         ctm = ctm @ parse_transform(root.get("transform"), f"{source}: <svg>")
-    painter.walk_children(root, ctm, _resolve_inherit(props, root_props))
-    return SvgMask(painter.result(), frame_diameter_mm)
+    painter = _Painter(source)
+    painter.walk_children(root, ctm, _resolve_inherit(_INITIAL, root_props))
+    return painter.result()
 
 
 # ---------------------------------------------------------------------------------
@@ -324,7 +315,7 @@ class _Painter:
 
     def result(self) -> BaseGeometry:
         self._flush()
-        return _polygonal(self.region)
+        return as_polygonal(self.region)
 
     def walk_children(self, el: ET.Element, ctm: np.ndarray, props: dict[str, str]) -> None:
         for child in el:
@@ -406,14 +397,6 @@ def _paint_kind(value: str, props: dict[str, str], opacity: str, el: ET.Element,
     return 0.2126 * r + 0.7152 * g + 0.0722 * b >= 127.5
 
 
-def _polygonal(geom: BaseGeometry) -> BaseGeometry:
-    """Only the areal parts of a geometry, as a Polygon or MultiPolygon."""
-    parts = [p for p in shapely.get_parts(geom) if isinstance(p, Polygon) and not p.is_empty]
-    if not parts:
-        return EMPTY
-    return parts[0] if len(parts) == 1 else shapely.MultiPolygon(parts)
-
-
 # ---------------------------------------------------------------------------------
 # Fill rules and strokes
 
@@ -456,7 +439,7 @@ def fill_region(rings: list[np.ndarray], rule: str = "nonzero") -> BaseGeometry:
     probes = shapely.get_coordinates(shapely.point_on_surface(faces))
     winding = sum(winding_numbers(r, probes) for r in rings)
     keep = winding != 0 if rule == "nonzero" else winding % 2 == 1
-    return _polygonal(shapely.union_all(faces[keep])) if keep.any() else EMPTY
+    return as_polygonal(shapely.union_all(faces[keep])) if keep.any() else EMPTY
 
 
 def _stroke_region(subpaths: list[tuple[np.ndarray, bool]], ctm: np.ndarray, props: dict[str, str],
