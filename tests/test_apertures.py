@@ -174,6 +174,10 @@ def test_f_numbers_follow_the_definitions():
         assert aperture.light_f_number(16.0) >= aperture.f_number(16.0) - 1e-9  # a disc is the most light per radius
 
 
+def test_builtin_names_and_paths_give_the_same_mask():
+    assert load_aperture(Path("w")) is load_aperture("w") is load_aperture(aperture_dir() / "w.svg")
+
+
 def test_unknown_name_lists_the_builtins():
     with pytest.raises(OptisimError, match="unknown aperture 'zhou3'.*pinhole, open, zhou1, zhou2, levin, w"):
         load_aperture("zhou3")

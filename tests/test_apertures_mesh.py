@@ -12,7 +12,6 @@ from optisim.apertures import BUILTIN_APERTURES, check_printability, export_stl,
 from optisim.apertures.printability import contact_points, printed_region
 from optisim.errors import OptisimError
 
-from test_apertures import write_svg
 
 THICKNESS = 0.3
 

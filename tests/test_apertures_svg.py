@@ -278,6 +278,9 @@ def test_strokes_paint_their_outline():
     # A closed square outline of side 2, stroke 0.2 with mitre joins: 2.2^2 - 1.8^2.
     assert region('<rect x="-1" y="-1" width="2" height="2" fill="none" stroke="white" stroke-width="0.2"/>'
                   ).area == pytest.approx(2.2**2 - 1.8**2, rel=1e-9)
+    # Widths take units like any length: 1 pt = 96/72 user units (1 user unit = 1 mm here).
+    assert region('<line x1="-2" x2="2" stroke="white" style="stroke-width:0.75pt"/>', 'viewBox="-4.5 -4.5 9 9"'
+                  ).area == pytest.approx(4 * 0.75 * 96 / 72, rel=1e-9)
     # The stroke is painted after the fill: a dark outline on a light square shrinks it.
     assert region('<rect x="-1" y="-1" width="2" height="2" fill="white" stroke="black" stroke-width="0.2"/>'
                   ).area == pytest.approx(1.8**2, rel=1e-9)
