@@ -85,7 +85,7 @@ def test_svg_to_stl_and_back_keeps_the_openings(tmp_path, name):
     path = tmp_path / f"{name}.stl"
     export_stl(aperture, path)
     back = load_aperture(path)
-    assert back.name == name and back.frame_diameter_mm == pytest.approx(9.0, abs=1e-6)
+    assert back.name == name and back.frame_diameter_mm == 9.0
     assert back.open_area_mm2 == pytest.approx(aperture.open_area_mm2, rel=1e-4)
     assert back.open_region.symmetric_difference(aperture.open_region).area < 1e-4 * aperture.open_area_mm2
     # Same orientation in the raster too (zhou2 is not symmetric in any way).
@@ -98,8 +98,17 @@ def test_other_mesh_formats_load_the_same_mask(tmp_path, suffix):
     other = tmp_path / f"w{suffix}"
     mesh.export(other)
     back = load_aperture(other)
-    assert back.frame_diameter_mm == pytest.approx(10.0, abs=1e-6)
+    assert back.frame_diameter_mm == 9.0  # the shared frame: the openings fit in it
     assert back.open_region.symmetric_difference(load_aperture("w").open_region).area < 1e-4
+
+
+def test_a_mesh_with_openings_beyond_the_9mm_frame_keeps_them(tmp_path):
+    # A 12 mm disc with a 10 mm hole: the opening reaches 5 mm, beyond the 9 mm frame.
+    trimesh.creation.annulus(r_min=5.0, r_max=6.0, height=0.3, sections=256).export(tmp_path / "ring.stl")
+    back = load_aperture(tmp_path / "ring.stl")
+    assert back.frame_diameter_mm == pytest.approx(12.0, rel=1e-6)
+    assert back.open_area_mm2 == pytest.approx(math.pi * 25, rel=1e-3)
+    assert back.raster(120).sum() * 0.01 == pytest.approx(back.open_area_mm2, rel=0.02)
 
 
 def test_unreadable_meshes_are_one_line_errors(tmp_path):

@@ -17,7 +17,7 @@ from shapely.geometry.base import BaseGeometry
 
 from ..errors import OptisimError
 from ..io import atomic_path
-from .core import Aperture
+from .core import FRAME_DIAMETER_MM, Aperture
 from .geometry import polygons
 from .printability import TOLERANCE_MM, check_printability, contact_points, printed_region, without_slivers
 
@@ -80,8 +80,9 @@ def read_mesh_mask(path: Path) -> tuple[BaseGeometry, float]:
 
     The silhouette is the mesh's opaque region; the openings are what it leaves
     uncovered inside its convex outline: its holes, and notches cut into its rim.
-    The origin is the centre of the silhouette's bounding box, and the frame
-    diameter the larger side of that box (the printed disc's diameter).
+    The origin is the centre of the silhouette's bounding box. The frame is the
+    9 mm disc every mask shares when the openings fit in it (whatever diameter the
+    part was printed at), else the printed disc (the larger side of that box).
 
     Returns:
         The open region (mm, origin at the centre) and the frame diameter.
@@ -105,4 +106,7 @@ def read_mesh_mask(path: Path) -> tuple[BaseGeometry, float]:
     min_x, min_y, max_x, max_y = silhouette.bounds
     silhouette = affinity.translate(silhouette, -(min_x + max_x) / 2, -(min_y + max_y) / 2)
     openings = silhouette.convex_hull.difference(silhouette)
-    return without_slivers(openings), float(max(max_x - min_x, max_y - min_y))
+    openings = without_slivers(openings)
+    reach = float(np.hypot(*shapely.get_coordinates(openings).T).max()) if not openings.is_empty else 0.0
+    frame = FRAME_DIAMETER_MM if reach <= FRAME_DIAMETER_MM / 2 + TOLERANCE_MM else max(max_x - min_x, max_y - min_y)
+    return openings, float(frame)
