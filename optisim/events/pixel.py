@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from functools import partial
 
 import numpy as np
 import torch
@@ -109,6 +110,7 @@ class EventEmulator:
             rate = torch.randn(n, generator=_generator(leak)).mul_(config.leak_jitter).add_(1.0).clamp_min_(0.0)
             # The memorised value falls by one ON threshold per leak period.
             self._leak = (rate * config.leak_rate_hz).to(self.device) * self.threshold_on
+        self._y_of, self._x_of = (a.astype(np.uint16).ravel() for a in np.indices((self.height, self.width)))
         self._t: float | None = None
 
     def _draw_thresholds(self, mean: float, n: int, gen: torch.Generator) -> torch.Tensor:
@@ -170,25 +172,26 @@ class EventEmulator:
             candidate[noise[0]] = True
         idx = torch.nonzero(candidate).squeeze(1)
 
-        events = None
+        events = Events.empty()
         if len(idx):
+            take = partial(torch.index_select, dim=0, index=idx)
             s_free = None
             if self._blind_until is not None:
-                s_free = ((self._blind_until[idx] - t0) / dt).clamp_min_(0)
+                s_free = ((take(self._blind_until) - t0) / dt).clamp_min_(0)
             if noise is not None:
                 noise = (torch.searchsorted(idx, noise[0]), noise[1], noise[2])
-            j, s, p, ref, s_free = fire(
-                self._level[idx], end[idx], self._ref[idx], self.threshold_on[idx], self.threshold_off[idx],
-                s_free, cfg.refractory_period / dt, noise)
-            self._ref[idx] = ref
+            j, s, p, ref, s_free = fire(take(self._level), take(end), take(self._ref), take(self.threshold_on),
+                                        take(self.threshold_off), s_free, cfg.refractory_period / dt, noise)
+            self._ref.index_copy_(0, idx, ref)
             if s_free is not None:
-                self._blind_until[idx] = s_free * dt + t0
-            events = self._events(idx[j], s, p, t0, dt)
+                self._blind_until.index_copy_(0, idx, s_free * dt + t0)
+            if len(j):
+                events = self._events(idx, j, s, p, t0, dt)
         if drift is not None:
             self._ref.sub_(drift)  # carry the reference to the new frame's time
         self._level = signal
         self._t = t
-        return events if events is not None else Events.empty()
+        return events
 
     # -----------------------------------------------------------------------------
     # Pieces of a step
@@ -236,13 +239,19 @@ class EventEmulator:
         order = torch.argsort(pixel * 2.0 + s, stable=True)  # by pixel, then time (s < 1)
         return pixel[order], s[order], on[order]
 
-    def _events(self, pixel: torch.Tensor, s: torch.Tensor, p: torch.Tensor, t0: float, dt: float) -> Events:
-        t_us = torch.floor(s.double().mul_(dt * MICROSECONDS).add_(t0 * MICROSECONDS + 1e-6)).long()
-        t_us, order = torch.sort(t_us, stable=True)
-        pixel = pixel[order].cpu().numpy()
-        y, x = np.divmod(pixel, self.width)
-        return Events(x.astype(np.uint16), y.astype(np.uint16), t_us.cpu().numpy(),
-                      p[order].cpu().numpy().astype(np.uint8))
+    def _events(self, idx: torch.Tensor, j: torch.Tensor, s: torch.Tensor, p: torch.Tensor, t0: float,
+                dt: float) -> Events:
+        """Events of pixels ``idx[j]`` at times ``t0 + s dt``, stamped and sorted by time."""
+        # Ticks counted from the step's first tick: small integers, sorted by a radix sort.
+        t0_us = t0 * MICROSECONDS
+        base = math.floor(t0_us + 1e-6)
+        tick = torch.floor(s.double().mul_(dt * MICROSECONDS).add_(t0_us - base + 1e-6)).cpu().numpy()
+        tick = tick.astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
+        order = np.argsort(tick, kind="stable")
+        pixel = idx.cpu().numpy()[j.cpu().numpy()[order]]
+        t = tick[order].astype(np.int64)
+        t += base
+        return Events(self._x_of[pixel], self._y_of[pixel], t, p.cpu().numpy()[order])
 
 
 def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch.Tensor, th_off: torch.Tensor,
@@ -250,14 +259,16 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
     """The events of one frame step for a set of pixels (all arguments (M,) tensors).
 
     ``E(s) = start + (end - start) s`` for s in [0, 1] is each pixel's photoreceptor
-    output over the step; ``ref`` the memorised value. A pixel fires when
-    ``E - ref`` reaches ``th_on`` or ``-th_off``; then it is blind for ``refractory``
-    (a fraction of the step) and memorises ``E`` at release. With no refractory
-    period, all crossings up to the next noise event are emitted at once.
+    output over the step, ``ref`` the memorised value. A pixel fires when
+    ``E - ref`` reaches ``th_on`` or ``-th_off``; it is then blind for
+    ``refractory`` (a fraction of the step) and memorises ``E`` at release. As ``E``
+    is linear within the step, the events up to the pixel's next noise event are
+    evenly spaced, a threshold's worth of change plus the refractory period apart,
+    and all of them are found at once: a round per noise event, not per event.
 
     Args:
-        s_free: float64, when each pixel's reset releases (0 if not blind, > 1 if
-            blind all step), or None when there is no refractory period.
+        s_free: float64 time at which each pixel's reset releases (0 if not blind,
+            above 1 if blind all step), or None without a refractory period.
         noise: None or (compact pixel index, s, is_on) of shot-noise events, sorted
             by pixel then time.
 
@@ -268,25 +279,18 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
     device = ref.device
     slope = end - start
     out_j, out_s, out_p = [], [], []
-    refractory_on = s_free is not None
-    if refractory_on:
+    if s_free is not None:
         released = (s_free > 0) & (s_free <= 1)
         if released.any():
             ref = torch.where(released, torch.addcmul(start, slope, s_free.float()), ref)
         active = torch.nonzero(s_free <= 1).squeeze(1)
     else:
-        active = None  # all pixels, without copying
+        active = None  # every pixel, without copying
     if noise is not None:
         noise_j, noise_s, noise_on = noise
 
     def pick(x: torch.Tensor) -> torch.Tensor:
         return x if active is None else x[active]
-
-    def store(r: torch.Tensor) -> torch.Tensor:
-        if active is None:
-            return r
-        ref[active] = r
-        return ref
 
     def emit(j: torch.Tensor, s: torch.Tensor, p: torch.Tensor) -> None:
         out_j.append(j)
@@ -294,81 +298,80 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
         out_p.append(p)
 
     while active is None or len(active):
-        a, k, r = pick(start), pick(slope), pick(ref)
+        index = torch.arange(len(ref), device=device) if active is None else active
+        a, k, r, t_on, t_off = pick(start), pick(slope), pick(ref), pick(th_on), pick(th_off)
         s_noise = None
         if noise is not None and len(noise_j):
-            if refractory_on:  # noise during a reset is lost
+            if s_free is not None:  # noise during a reset is lost
                 alive = noise_s >= s_free[noise_j]
                 noise_j, noise_s, noise_on = noise_j[alive], noise_s[alive], noise_on[alive]
             first = torch.full((len(ref),), math.inf, device=device)
             first.scatter_reduce_(0, noise_j, noise_s, reduce="amin")
             s_noise = pick(first)
-        # The segment searched runs to the pixel's next noise event or the step's end.
-        e_end = a + k if s_noise is None else torch.addcmul(a, k, s_noise.clamp_max(1))
-        rise = e_end - r
-        t_on, t_off = pick(th_on), pick(th_off)
-        n_on = torch.floor(rise / t_on).clamp_min_(0)
-        n_off = torch.floor(rise.neg_() / t_off).clamp_min_(0)
-        if refractory_on:
-            n_on.clamp_max_(1)
-            n_off.clamp_max_(1)
-        step = torch.where(n_on > 0, t_on, -t_off)
-        count = (n_on + n_off).long()
-        index = torch.arange(len(r), device=device) if active is None else active
+            s_noise = None if bool((s_noise > 1).all()) else s_noise
+        s_end = 1.0 if s_noise is None else s_noise.clamp_max(1)
 
-        # Crossings n = 1..count at levels r + n * step, each at its own time.
+        # Crossings until the segment's end (the next noise event or the step's end).
+        up = k > 0
+        step = torch.where(up, t_on, -t_off)
+        s_first = ((r + step - a) / k).masked_fill_(k == 0, math.inf)  # a still pixel never crosses
+        period = step / k
+        if s_free is None:
+            e_end = a + k if s_noise is None else torch.addcmul(a, k, s_end)
+            count = torch.floor(e_end.sub_(r).div_(step)).clamp_min_(0)
+        else:
+            period += refractory
+            count = torch.floor((s_end - s_first) / period).add_(1).clamp_min_(0)
+            count = torch.where(s_first <= s_end, count, 0)
+        count = count.long()
         fired = torch.nonzero(count).squeeze(1)
-        s_cross = None
         if len(fired):
-            c = count[fired]
-            rep = torch.repeat_interleave(fired, c)
-            nth = torch.arange(len(rep), device=device) - torch.repeat_interleave(torch.cumsum(c, 0) - c, c) + 1
-            level = torch.addcmul(r[rep], step[rep], nth.to(r.dtype))
-            s_cross = ((level - a[rep]) / k[rep]).clamp_(0, 1)
-            emit(index[rep], s_cross, (step[rep] > 0).to(torch.uint8))
-            r = torch.addcmul(r, step, count.to(r.dtype))
+            c = count.index_select(0, fired)
+            rep = torch.repeat_interleave(fired, c, output_size=int(c.sum()))
+            take = partial(torch.index_select, dim=0, index=rep)
+            nth = torch.arange(len(rep), device=device) - take(torch.cumsum(count, 0) - count)
+            emit(rep if active is None else take(index),
+                 torch.addcmul(take(s_first), take(period), nth.float()).clamp_(0, 1), take(up).to(torch.uint8))
 
-        by_noise = None
+        if s_free is None:
+            r = torch.addcmul(r, step, count.float())
+            free = None
+        else:  # the reset after the last crossing
+            last = torch.addcmul(s_first, period, (count - 1).float()).double()
+            free = torch.where(count > 0, last + refractory, pick(s_free))
+
+        noisy = None
         if s_noise is not None:
-            by_noise = s_noise <= 1
-            if refractory_on:
-                by_noise &= count == 0  # a crossing came first
-            if by_noise.any():
-                sel, s_hit = index[by_noise], s_noise[by_noise]
+            noisy = s_noise <= 1
+            if free is not None:
+                noisy &= free <= s_noise.double()  # else the noise falls in a reset and is lost
+            if noisy.any():
+                sel, s_hit = index[noisy], s_noise[noisy]
                 taken = torch.searchsorted(noise_j, sel)  # each pixel's first remaining noise event
                 emit(sel, s_hit, noise_on[taken].to(torch.uint8))
                 keep = torch.ones(len(noise_j), dtype=torch.bool, device=device)
                 keep[taken] = False
                 noise_j, noise_s, noise_on = noise_j[keep], noise_s[keep], noise_on[keep]
-            else:
-                by_noise = None
+                if free is None:  # the noise event resets the pixel to the input there
+                    r = torch.where(noisy, torch.addcmul(a, k, s_noise.clamp_max(1)), r)
+                else:
+                    free = torch.where(noisy, s_noise.double() + refractory, free)
 
-        if not refractory_on:
-            if by_noise is None:
-                ref = store(r)
-                break
-            # After a noise event the pixel memorises the input there and goes on.
-            r = r.clone()
-            r[by_noise] = torch.addcmul(a[by_noise], k[by_noise], s_noise[by_noise])
-            ref = store(r)
-            active = index[by_noise]
-            continue
-
-        # With a refractory period a pixel fires once per round, then is reset.
-        s_fire = torch.full((len(r),), math.inf, dtype=torch.float64, device=device)
-        if s_cross is not None:
-            s_fire[fired] = s_cross.double()
-        if by_noise is not None:
-            s_fire[by_noise] = s_noise[by_noise].double()
-        went = torch.nonzero(s_fire < math.inf).squeeze(1)
-        release = s_fire[went] + refractory
-        s_free[index[went]] = release
-        back = release <= 1
-        went_back = went[back]
-        r = r.clone()
-        r[went_back] = torch.addcmul(a[went_back], k[went_back], release[back].float())
-        ref = store(r)
-        active = index[went_back]
+        if free is not None:  # released resets memorise the input of that moment
+            back = free <= 1
+            r = torch.where(back, torch.addcmul(a, k, free.float().clamp_max(1)), r)
+            s_free[index] = free
+        if active is None:
+            ref = r
+        else:
+            ref[active] = r
+        if s_noise is None:
+            break
+        # Pixels whose segment ended at a noise event go on from there.
+        more = s_noise <= 1
+        if free is not None:
+            more &= free <= 1
+        active = index[more]
 
     if out_j:
         return torch.cat(out_j), torch.cat(out_s), torch.cat(out_p), ref, s_free

@@ -1,0 +1,280 @@
+"""Event files in the layout of the DSEC dataset (Gehrig et al., RA-L 2021).
+
+=============  ===========  ======================================================
+dataset        dtype        meaning
+=============  ===========  ======================================================
+``events/x``   uint16       pixel column
+``events/y``   uint16       pixel row
+``events/t``   uint32       time in microseconds since ``t_offset``
+``events/p``   uint8        polarity, 1 = ON, 0 = OFF
+``ms_to_idx``  uint64       ``ms_to_idx[m]`` = index of the first event with
+                            ``t >= 1000 m`` (so ``t[ms_to_idx[m] - 1] < 1000 m``)
+``t_offset``   int64        time of the recording's start, microseconds
+=============  ===========  ======================================================
+
+This is the rule of DSEC's own ``EventSlicer``; ``ms_to_idx`` has an entry for every
+millisecond from 0 to the first whole millisecond after the recording's end, so any
+window inside the recording can be sliced. Event arrays are chunked and compressed
+with Blosc/Zstd (``hdf5plugin``; readers need ``import hdf5plugin``). File
+attributes, beyond DSEC: ``format``, ``width``, ``height``, ``t_end`` (end of the
+recording, microseconds on the same clock as ``t_offset``) and whatever the writer
+was given (the emulator config as JSON, the seed).
+
+Writing streams: :class:`EventWriter` appends chunks as they come (memory does not
+grow with the recording) to a temporary file renamed into place on close.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import hdf5plugin
+import numpy as np
+
+from ..errors import OptisimError
+from ..io import atomic_path
+from .stream import Events, to_microseconds
+
+FORMAT = "optisim-events/1"
+CHUNK = 1 << 16
+"""Events per HDF5 chunk."""
+_FIELDS = (("x", np.uint16), ("y", np.uint16), ("t", np.uint32), ("p", np.uint8))
+_COMPRESSION = hdf5plugin.Blosc(cname="zstd", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE)
+_MAX_RELATIVE_US = np.iinfo(np.uint32).max
+
+
+def ms_to_idx(t_relative_us: np.ndarray, n_ms: int) -> np.ndarray:
+    """DSEC's millisecond index: entry m is the first event with ``t >= 1000 m``.
+
+    Example:
+        >>> t = np.array([0, 500, 2100, 5000, 5000, 7100, 7200, 7200, 8100, 9000])
+        >>> ms_to_idx(t, 10).tolist()   # the example in DSEC's EventSlicer
+        [0, 2, 2, 3, 3, 3, 5, 5, 8, 9]
+    """
+    return np.searchsorted(t_relative_us, np.arange(n_ms, dtype=np.int64) * 1000, side="left").astype(np.uint64)
+
+
+class EventWriter:
+    """Append time-sorted events to a new DSEC-layout file.
+
+    Args:
+        path: the file to create (replaced atomically when :meth:`close` succeeds).
+        height, width: sensor size in pixels.
+        t_offset_us: the recording's start, microseconds; events must not precede it.
+        attrs: extra file attributes; values that are not numbers or strings are
+            stored as JSON.
+
+    Use as a context manager: an exception inside the block leaves no file behind.
+
+    Example:
+        >>> import tempfile; path = Path(tempfile.mkdtemp()) / "ev.h5"
+        >>> ev = Events(np.array([1, 2], np.uint16), np.array([0, 0], np.uint16),
+        ...             np.array([1500, 2500], np.int64), np.array([1, 0], np.uint8))
+        >>> with EventWriter(path, 2, 3, t_offset_us=1000) as w:
+        ...     w.append(ev)
+        >>> read_events(path).t.tolist()
+        [1500, 2500]
+    """
+
+    def __init__(self, path: str | Path, height: int, width: int, t_offset_us: int = 0,
+                 attrs: Mapping[str, Any] | None = None) -> None:
+        self.path = Path(path)
+        self.height, self.width = int(height), int(width)
+        self.t_offset_us = int(t_offset_us)
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path))
+        self._file = h5py.File(tmp, "w", track_order=False)
+        f = self._file
+        for name, dtype in _FIELDS:
+            f.create_dataset(f"events/{name}", shape=(0,), maxshape=(None,), dtype=dtype, chunks=(CHUNK,),
+                             track_times=False, **_COMPRESSION)
+        f.create_dataset("ms_to_idx", shape=(0,), maxshape=(None,), dtype=np.uint64, chunks=(CHUNK,),
+                         track_times=False, **_COMPRESSION)
+        f.create_dataset("t_offset", data=np.int64(self.t_offset_us), track_times=False)
+        f.attrs["format"] = FORMAT
+        f.attrs["height"] = self.height
+        f.attrs["width"] = self.width
+        for key, value in (attrs or {}).items():
+            f.attrs[key] = value if isinstance(value, (int, float, str, np.integer, np.floating)) else json.dumps(value)
+        self._count = 0
+        self._last_t = 0  # relative
+        self._ms_written = 0  # entries of ms_to_idx already final
+
+    def append(self, events: Events) -> None:
+        """Add events later than (or as late as) every event appended before."""
+        if not len(events):
+            return
+        rel = events.t - self.t_offset_us
+        if rel[0] < self._last_t or np.any(np.diff(rel) < 0):
+            raise ValueError("events must be appended in time order")
+        if rel[0] < 0:
+            raise ValueError(f"event at t={events.t[0]} us precedes t_offset={self.t_offset_us} us")
+        if rel[-1] > _MAX_RELATIVE_US:
+            raise OptisimError(f"recording longer than {_MAX_RELATIVE_US / 3.6e9:.2f} h: "
+                               "DSEC stores times as uint32 microseconds")
+        if int(events.x.max()) >= self.width or int(events.y.max()) >= self.height:
+            raise ValueError(f"event outside the {self.width} x {self.height} sensor")
+        n, start = len(events), self._count
+        for name, dtype in _FIELDS:
+            ds = self._file[f"events/{name}"]
+            ds.resize((start + n,))
+            ds[start:] = (rel if name == "t" else getattr(events, name)).astype(dtype, copy=False)
+        self._count += n
+        self._last_t = int(rel[-1])
+        # Entries up to the last event's millisecond are final: later events are later.
+        self._extend_ms_index(rel, start, self._last_t // 1000 + 1)
+
+    def _extend_ms_index(self, rel: np.ndarray, start: int, upto: int) -> None:
+        if upto <= self._ms_written:
+            return
+        ms = np.arange(self._ms_written, upto, dtype=np.int64)
+        idx = (start + np.searchsorted(rel, ms * 1000, side="left")).astype(np.uint64)
+        ds = self._file["ms_to_idx"]
+        ds.resize((upto,))
+        ds[self._ms_written:] = idx
+        self._ms_written = upto
+
+    def close(self, t_end_us: int | None = None) -> None:
+        """Finish the index and rename the file into place.
+
+        Args:
+            t_end_us: the recording's end (e.g. the last frame's time), microseconds;
+                defaults to the last event's time.
+        """
+        end = self._last_t if t_end_us is None else max(int(t_end_us) - self.t_offset_us, self._last_t)
+        # Entries beyond the last event all point past the end.
+        self._extend_ms_index(np.empty(0, np.int64), self._count, end // 1000 + 2)
+        self._file.attrs["t_end"] = np.int64(end + self.t_offset_us)
+        self._file.close()
+        self._stack.close()
+
+    def abort(self) -> None:
+        """Drop the temporary file: nothing is left at ``path``."""
+        with contextlib.suppress(Exception):
+            self._file.close()
+        self._stack.__exit__(OptisimError, OptisimError("aborted"), None)
+
+    def __enter__(self) -> EventWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            if self._file:  # not closed by the caller
+                self.close()
+        else:
+            self.abort()
+
+
+def write_events(path: str | Path, events: Events, height: int, width: int, t_offset_us: int | None = None,
+                 t_end_us: int | None = None, attrs: Mapping[str, Any] | None = None) -> None:
+    """Write a whole stream to a DSEC-layout file (``t_offset`` defaults to the first event)."""
+    if t_offset_us is None:
+        t_offset_us = int(events.t[0]) if len(events) else 0
+    with EventWriter(path, height, width, t_offset_us, attrs) as writer:
+        writer.append(events)
+        writer.close(t_end_us)
+
+
+class EventFile:
+    """A DSEC-layout event file, read by time window.
+
+    Times given and returned are on the recording's clock (``t_offset`` added back),
+    in seconds for windows and integer microseconds in :class:`Events`.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise OptisimError(f"{self.path}: no such file")
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError:
+            raise OptisimError(f"{self.path}: not a readable HDF5 file") from None
+        f = self._file
+        missing = [name for name in ("events/x", "events/y", "events/t", "events/p", "ms_to_idx")
+                   if name not in f]
+        if missing:
+            f.close()
+            raise OptisimError(f"{self.path}: not an event file in the DSEC layout (no {', '.join(missing)})")
+        self._t = f["events/t"]
+        self.t_offset_us = int(f["t_offset"][()]) if "t_offset" in f else 0
+        self.ms_to_idx = np.asarray(f["ms_to_idx"][...], dtype=np.int64)
+        self.attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        n = len(self._t)
+        last = int(self._t[-1]) if n else 0
+        self.t_end_us = int(self.attrs.get("t_end", last + self.t_offset_us))
+        if "width" in self.attrs and "height" in self.attrs:
+            self.width, self.height = int(self.attrs["width"]), int(self.attrs["height"])
+        else:  # a file from elsewhere: the extent of its events
+            self.width = int(f["events/x"][...].max()) + 1 if n else 0
+            self.height = int(f["events/y"][...].max()) + 1 if n else 0
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def config(self) -> dict[str, Any] | None:
+        """The emulator config the file was written with, if recorded."""
+        text = self.attrs.get("emulator_config")
+        return json.loads(text) if text else None
+
+    def read_us(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Events:
+        """Events with ``t_start_us <= t < t_end_us`` (None: from the start / to the end)."""
+        n = len(self)
+        lo_t = -np.inf if t_start_us is None else int(t_start_us) - self.t_offset_us
+        hi_t = np.inf if t_end_us is None else int(t_end_us) - self.t_offset_us
+        # Coarse seek by whole milliseconds, then exact cut within the slice.
+        lo = self._index_at_ms(np.floor(lo_t / 1000), n)
+        hi = self._index_at_ms(np.ceil(hi_t / 1000), n)
+        t = np.asarray(self._t[lo:hi], dtype=np.int64)
+        a, b = np.searchsorted(t, [max(lo_t, -1), min(hi_t, np.iinfo(np.int64).max)], side="left")
+        f = self._file
+        sel = slice(lo + a, lo + b)
+        return Events(f["events/x"][sel], f["events/y"][sel], t[a:b] + self.t_offset_us, f["events/p"][sel])
+
+    def _index_at_ms(self, ms: float, n: int) -> int:
+        """``ms_to_idx[ms]``, with 0 before the recording and ``n`` after its index."""
+        if ms < 0:
+            return 0
+        if ms >= len(self.ms_to_idx):
+            return n
+        return int(self.ms_to_idx[int(ms)])
+
+    def read(self, t_start: float | None = None, t_end: float | None = None) -> Events:
+        """Events with ``t_start <= t < t_end`` in seconds (None: open end)."""
+        return self.read_us(None if t_start is None else to_microseconds(t_start),
+                            None if t_end is None else to_microseconds(t_end))
+
+    def windows(self, window: float, t_start: float | None = None) -> Iterator[tuple[int, Events]]:
+        """Consecutive windows of ``window`` seconds covering the recording: (start us, events).
+
+        Windows ``[start, start + window)`` begin at ``t_start`` (default ``t_offset``)
+        and cover the recording up to ``t_end``; the last may reach past it.
+        """
+        step = to_microseconds(window)
+        if step <= 0:
+            raise OptisimError(f"window must be at least 1 us, got {window} s")
+        start = self.t_offset_us if t_start is None else to_microseconds(t_start)
+        while start < self.t_end_us or start == self.t_offset_us:
+            yield start, self.read_us(start, start + step)
+            start += step
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> EventFile:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_events(path: str | Path, t_start: float | None = None, t_end: float | None = None) -> Events:
+    """Read the events of a DSEC-layout file with ``t_start <= t < t_end`` (seconds)."""
+    with EventFile(path) as f:
+        return f.read(t_start, t_end)
