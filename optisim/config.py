@@ -327,6 +327,10 @@ class CameraConfig:
     def with_focus(self, focus_distance: float) -> CameraConfig:
         return dataclasses.replace(self, lens=dataclasses.replace(self.lens, focus_distance=focus_distance))
 
+    def with_mask_diameter(self, mask_diameter: float) -> CameraConfig:
+        """The same camera with another mask frame (an aperture's own frame decides it)."""
+        return dataclasses.replace(self, lens=dataclasses.replace(self.lens, mask_diameter=mask_diameter))
+
     def with_preset(self, name: str) -> CameraConfig:
         if name not in SENSOR_PRESETS:
             raise ConfigError(f"preset: unknown camera preset {name!r} (known: {', '.join(SENSOR_PRESETS)})")

@@ -39,6 +39,15 @@ def ensure_writable_dir(directory: Path) -> None:
         raise OptisimError(f"{directory}: output directory is not writable")
 
 
+def check_output_dir(path: str | Path) -> Path:
+    """Fail early, before any work, if ``path`` cannot become an output directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OptisimError(f"{path}: exists and is not a directory")
+    ensure_writable_dir(path.parent)
+    return path
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path to write; rename it onto ``path`` on success.

@@ -100,7 +100,9 @@ def _setup(args: argparse.Namespace):
     scene = load_scene(args.scene, scene_sets)
     variant = choose_variant(args.variant)
     camera_table = {"preset": args.preset or default_preset(variant), "lens": {"focus_distance": args.focus}}
+    # the mask raster spans the aperture's own frame: that is the lens's mask diameter
     camera = _section(CameraConfig, sets["camera"], "camera", camera_table)
+    camera = camera.with_mask_diameter(aperture.frame_diameter_mm * 1e-3)
     render_table = {"seed": args.seed, "mount": {"mode": args.mount}, "variant": args.variant or "auto"}
     if args.spp is not None:
         render_table["spp"] = args.spp
@@ -115,10 +117,16 @@ def run_psf_bank(args: argparse.Namespace) -> int:
     from ..apertures import BUILTIN_APERTURES, load_aperture
     from ..config import CameraConfig
     from ..errors import OptisimError
+    from ..io import check_output_dir
     from ..progress import progress
     from ..render.psf_bank import bank_name, build_psf_bank, check_depths, parse_depths
     from ..render.sensor import MaskMount
 
+    if args.size < 3 or args.size % 2 == 0:
+        raise OptisimError(f"--size {args.size}: must be an odd number of pixels >= 3")
+    if args.spp is not None and args.spp < 1:
+        raise OptisimError(f"--spp {args.spp}: must be at least 1")
+    check_output_dir(args.out)
     names = list(BUILTIN_APERTURES) if args.aperture == "all" else [a for a in args.aperture.split(",") if a]
     apertures = [load_aperture(name) for name in names]
     try:
@@ -132,7 +140,8 @@ def run_psf_bank(args: argparse.Namespace) -> int:
     cameras = [CameraConfig.preset(preset, focus_distance=f) for f in focuses]
     for cam in cameras:
         check_depths(depths, cam)
-    pairs = [(a, c) for a in apertures for c in cameras]
+    # the mask raster spans the aperture's own frame: that is the lens's mask diameter
+    pairs = [(a, c.with_mask_diameter(a.frame_diameter_mm * 1e-3)) for a in apertures for c in cameras]
     spp = 64 if args.spp is None else args.spp
     with progress(total=len(pairs) * len(depths), desc="PSF banks", unit="psf") as bar:
         for aperture, camera in pairs:
@@ -168,11 +177,13 @@ def run_render_sequence(args: argparse.Namespace) -> int:
     import dataclasses
 
     from ..config import to_dict
+    from ..io import check_output_dir
     from ..motion import load_motion
     from ..progress import progress
     from ..render.frame import scene_renderer
     from ..render.sequence import SequenceRenderer, write_sequence
 
+    check_output_dir(args.out)
     scene, camera, aperture, projector, rig, render, sequence = _setup(args)
     trajectory = load_motion(args.motion)
     sequence = dataclasses.replace(sequence, window=args.window, start=args.start, fixed_rate=args.fixed_rate)

@@ -93,6 +93,7 @@ class FrameRenderer:
         self.sensor = self.scene.sensors()[0]
         self.params = mi.traverse(self.scene)
         self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
+        self._chief_rays: LocalRays | None = None
 
     def set_poses(self, camera_pose: np.ndarray, projector_pose: np.ndarray) -> None:
         """Move camera and projector (4x4 poses) for the next frame; nothing recompiles."""
@@ -109,27 +110,60 @@ class FrameRenderer:
         image = mi.render(self.scene, seed=cfg.seed, spp=cfg.spp)
         return np.array(image, dtype=np.float32)[..., 0]
 
-    def depth(self) -> np.ndarray:
-        """(H, W) float32 z-depth along each pixel's chief ray; 0 where nothing is hit."""
-        return depth_map(self.scene, self.camera, self.camera_pose)
+    def depth(self, camera_pose: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) float32 z-depth along each pixel's chief ray; 0 where nothing is hit.
+
+        Args:
+            camera_pose: where to look from (default: the current camera pose); the
+                sensor itself is not moved.
+        """
+        if self._chief_rays is None:
+            d_local = pixel_directions(self.camera, pixel_centres(self.camera)).reshape(-1, 3)
+            self._chief_rays = LocalRays(d_local)
+        pose = self.camera_pose if camera_pose is None else camera_pose
+        t, hit = self._chief_rays.cast(self.scene, pose)
+        z = np.where(hit, t * self._chief_rays.cos_theta, 0.0)
+        return z.reshape(self.camera.sensor.height, self.camera.sensor.width).astype(np.float32)
 
 
-def depth_map(scene, camera: CameraConfig, camera_pose: np.ndarray) -> np.ndarray:
-    """Ground-truth z-depth of a loaded Mitsuba scene through each pixel centre."""
-    import mitsuba as mi
+class LocalRays:
+    """A fixed bundle of ray directions in a local frame, cast from a moving origin.
 
-    d_local = pixel_directions(camera, pixel_centres(camera)).reshape(-1, 3)
-    norm = np.linalg.norm(d_local, axis=1)
-    pose = np.asarray(camera_pose, dtype=np.float64)
-    d_world = (d_local / norm[:, None]) @ pose[:3, :3].T
-    origin = np.broadcast_to(pose[:3, 3], d_world.shape)
-    ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(origin[:, i])) for i in range(3)]),
-                   mi.Vector3f(*[mi.Float(np.ascontiguousarray(d_world[:, i])) for i in range(3)]))
-    si = scene.ray_intersect(ray)
-    t = np.array(si.t, dtype=np.float64)
-    hit = np.array(si.is_valid(), dtype=bool)
-    z = np.where(hit, t / norm, 0.0)  # chief-ray directions have z = 1 before normalising
-    return z.reshape(camera.sensor.height, camera.sensor.width).astype(np.float32)
+    The directions live in drjit memory once and the pose enters as an opaque
+    transform, so casting from a new pose reuses the compiled kernel.
+    """
+
+    def __init__(self, directions: np.ndarray) -> None:
+        import drjit as dr
+        import mitsuba as mi
+
+        d = np.asarray(directions, dtype=np.float64)
+        norm = np.linalg.norm(d, axis=1)
+        d = (d / norm[:, None]).astype(np.float32)
+        self.cos_theta = d[:, 2].astype(np.float64)
+        self.directions = mi.Vector3f(*[mi.Float(np.ascontiguousarray(d[:, i])) for i in range(3)])
+        dr.eval(self.directions)
+
+    def cast(self, scene, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distances along the rays and hit flags, from the frame placed at ``pose``."""
+        import drjit as dr
+        import mitsuba as mi
+
+        transform = mi.Transform4f(mi.Matrix4f(np.asarray(pose, dtype=np.float32)))
+        dr.make_opaque(transform)
+        ray = mi.Ray3f(transform @ mi.Point3f(0.0, 0.0, 0.0), transform @ self.directions)
+        si = scene.ray_intersect(ray)
+        return np.array(si.t, dtype=np.float64), np.array(si.is_valid(), dtype=bool)
+
+    def hit_points(self, scene, pose: np.ndarray) -> np.ndarray:
+        """(N, 3) world points where the rays land (NaN where they miss)."""
+        t, hit = self.cast(scene, pose)
+        d = np.stack([np.array(c, dtype=np.float64) for c in (self.directions.x, self.directions.y,
+                                                                 self.directions.z)], axis=1)
+        m = np.asarray(pose, dtype=np.float64)
+        points = m[:3, 3] + (d * t[:, None]) @ m[:3, :3].T
+        points[~hit] = np.nan
+        return points
 
 
 def scene_renderer(scene, camera: CameraConfig, mask: np.ndarray | None, projector: ProjectorConfig,

@@ -28,6 +28,7 @@ wavelength enters through diffraction.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -125,8 +126,13 @@ def poisson_disk(width: float, height: float, spacing: float, rng: np.random.Gen
     return np.asarray(points, dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=8)
 def dot_directions(config: ProjectorConfig) -> np.ndarray:
-    """(N, 2) dot centres on the projector's unit-distance plane (x right, y down)."""
+    """(N, 2) dot centres on the projector's unit-distance plane (x right, y down).
+
+    Cached per config (the pattern is fixed, like a physical projector's) and returned
+    read-only.
+    """
     hx, hy = config.half_extent
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0x1D07]))
     points = poisson_disk(2 * hx, 2 * hy, config.min_spacing, rng) - np.array([hx, hy])
@@ -134,11 +140,14 @@ def dot_directions(config: ProjectorConfig) -> np.ndarray:
         if config.dot_count > len(points):
             raise ValueError(f"dot_count {config.dot_count} exceeds the {len(points)} dots the spacing allows")
         points = points[np.sort(rng.choice(len(points), config.dot_count, replace=False))]
+    points.setflags(write=False)
     return points
 
 
+@functools.lru_cache(maxsize=4)
 def dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
-    """(H, W) float32 irradiance texture: 1 inside each dot, anti-aliased at its rim."""
+    """(H, W) float32 irradiance texture: 1 inside each dot, anti-aliased at its rim
+    (cached per config, read-only)."""
     width, height = config.texture_size
     hx, hy = config.half_extent
     texel = 2 * hx / width
@@ -159,7 +168,9 @@ def dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
         inside = ((sx[None, :] - cx) ** 2 + (sy[:, None] - cy) ** 2) * texel**2 <= radius**2
         coverage = inside.reshape(rows.size, k, cols.size, k).mean(axis=(1, 3))
         texture[np.ix_(rows, cols)] = np.maximum(texture[np.ix_(rows, cols)], coverage)
-    return texture.astype(np.float32)
+    texture = texture.astype(np.float32)
+    texture.setflags(write=False)
+    return texture
 
 
 def projector_dict(config: ProjectorConfig, to_world: np.ndarray, texture: np.ndarray | None = None) -> dict:
@@ -184,8 +195,7 @@ def projector_dict(config: ProjectorConfig, to_world: np.ndarray, texture: np.nd
         },
         "fov": config.field_of_view[0],
         "fov_axis": "x",
-        # pi turns the texture's irradiance into the radiance of a white Lambertian wall
-        "scale": math.pi * config.brightness,
+        "scale": config.brightness,
         "to_world": mitsuba_transform(projector_frame(to_world)),
     }
 

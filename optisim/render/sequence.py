@@ -18,7 +18,7 @@ import numpy as np
 from ..config import CameraConfig, require
 from ..motion import Rig, Trajectory
 from .camera import pixel_centres, pixel_directions, project
-from .frame import FrameRenderer
+from .frame import FrameRenderer, LocalRays
 from .projector import ProjectorConfig, dot_directions
 
 
@@ -68,13 +68,10 @@ class ImageMotion:
         self.trajectory = trajectory
         self.rig = rig
         plane = dot_directions(projector)
-        self.dot_dirs = np.concatenate([plane, np.ones((len(plane), 1))], axis=1)
-        self.dot_dirs /= np.linalg.norm(self.dot_dirs, axis=1, keepdims=True)
+        self.dots = LocalRays(np.concatenate([plane, np.ones((len(plane), 1))], axis=1))
         cam = renderer.camera
         pose = rig.camera_pose(trajectory, start).matrix
-        from .frame import depth_map
-
-        depth = depth_map(renderer.scene, cam, pose)[::surface_stride, ::surface_stride]
+        depth = renderer.depth(pose)[::surface_stride, ::surface_stride]
         uv = pixel_centres(cam)[::surface_stride, ::surface_stride]
         rays = pixel_directions(cam, uv)
         local = rays[depth > 0] * depth[depth > 0][:, None]
@@ -83,18 +80,7 @@ class ImageMotion:
 
     def dot_hits(self, t: float) -> np.ndarray:
         """(N, 3) world points where the dots land at time t (NaN where they miss)."""
-        import mitsuba as mi
-
-        pose = self.rig.projector_pose(self.trajectory, t).matrix
-        d = self.dot_dirs @ pose[:3, :3].T
-        o = np.broadcast_to(pose[:3, 3], d.shape)
-        ray = mi.Ray3f(mi.Point3f(*[mi.Float(np.ascontiguousarray(o[:, i])) for i in range(3)]),
-                       mi.Vector3f(*[mi.Float(np.ascontiguousarray(d[:, i])) for i in range(3)]))
-        si = self.renderer.scene.ray_intersect(ray)
-        hit = np.array(si.is_valid(), dtype=bool)
-        p = np.stack([np.array(si.p.x), np.array(si.p.y), np.array(si.p.z)], axis=1).astype(np.float64)
-        p[~hit] = np.nan
-        return p
+        return self.dots.hit_points(self.renderer.scene, self.rig.projector_pose(self.trajectory, t).matrix)
 
     def image_points(self, t: float) -> np.ndarray:
         """(N, 2) pixel positions of dots and surface points at t (NaN when not in view)."""
