@@ -87,9 +87,9 @@ class EventEmulator:
     Example:
         >>> emu = EventEmulator(EmulatorConfig.preset("clean"), 1, 2, seed=0)
         >>> emu.reset(np.array([[1.0, 1.0]], np.float32), 0.0)
-        >>> ev = emu.feed(np.array([[1.0, np.exp(0.5)]], np.float32), 0.001)
-        >>> ev.x.tolist(), ev.p.tolist(), ev.t.tolist()   # two ON events, at 0.4 and 0.8 ms
-        ([1, 1], [1, 1], [400, 800])
+        >>> ev = emu.feed(np.array([[1.0, np.exp(0.45)]], np.float32), 0.001)
+        >>> ev.x.tolist(), ev.p.tolist(), ev.t.tolist()   # ON at 444.4 and 888.9 us
+        ([1, 1], [1, 1], [444, 888])
     """
 
     def __init__(self, config: EmulatorConfig, height: int, width: int, seed: int = 0,
@@ -241,12 +241,17 @@ class EventEmulator:
 
     def _events(self, idx: torch.Tensor, j: torch.Tensor, s: torch.Tensor, p: torch.Tensor, t0: float,
                 dt: float) -> Events:
-        """Events of pixels ``idx[j]`` at times ``t0 + s dt``, stamped and sorted by time."""
-        # Ticks counted from the step's first tick: small integers, sorted by a radix sort.
+        """Events of pixels ``idx[j]`` at times ``t0 + s dt``, stamped and sorted by time.
+
+        An event at time t gets the tick ``ceil(t) - 1`` microseconds: the frame step
+        (t0, t1] maps onto the ticks [t0, t1), so a window [a, b) holds exactly the
+        events of the frame steps between a and b.
+        """
         t0_us = t0 * MICROSECONDS
         base = math.floor(t0_us + 1e-6)
-        tick = torch.floor(s.double().mul_(dt * MICROSECONDS).add_(t0_us - base + 1e-6)).cpu().numpy()
-        tick = tick.astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
+        # Ticks counted from the step's first: small integers, sorted by a radix sort.
+        tick = torch.ceil(s.double().mul_(dt * MICROSECONDS).add_(t0_us - base - 1e-6)).sub_(1).clamp_min_(0)
+        tick = tick.cpu().numpy().astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
         order = np.argsort(tick, kind="stable")
         pixel = idx.cpu().numpy()[j.cpu().numpy()[order]]
         t = tick[order].astype(np.int64)

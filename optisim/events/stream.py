@@ -12,7 +12,12 @@ MICROSECONDS = 1_000_000
 
 
 def to_microseconds(seconds: float) -> int:
-    """The microsecond tick that contains ``seconds`` (a sensor's counter value)."""
+    """A time in whole microseconds (rounded down; exact for times on the microsecond grid).
+
+    Window bounds and frame times go through this; an event's own stamp is the tick
+    ``ceil(t) - 1`` (see :meth:`EventEmulator.feed`), so the events of the frame step
+    (t0, t1] are those with ``to_microseconds(t0) <= t < to_microseconds(t1)``.
+    """
     return int(np.floor(seconds * MICROSECONDS + 1e-6))
 
 
@@ -21,7 +26,8 @@ class Events:
     """Events sorted by time: pixel column ``x``, row ``y``, time ``t``, polarity ``p``.
 
     ``x`` and ``y`` are uint16, ``t`` int64 microseconds on the emulator's clock (the
-    frames' timestamps), ``p`` uint8 with 1 for ON (brighter) and 0 for OFF, as in DSEC.
+    frames' timestamps; an event at time t has the stamp ``ceil(t) - 1``), ``p`` uint8
+    with 1 for ON (brighter) and 0 for OFF, as in DSEC.
     """
 
     x: np.ndarray

@@ -102,7 +102,7 @@ def test_ramp_events_match_the_analytic_crossings():
         got = groups[pixel]
         assert len(got) == n, (pixel, len(got), n)
         assert (events.p[got] == (1 if slope > 0 else 0)).all()
-        late = true_us - events.t[got]  # a time stamp is the microsecond tick holding the crossing
+        late = true_us - events.t[got]  # stamped with the tick (t - 1, t] us holding the crossing
         assert late.min() >= -1e-3 and late.max() < 1 + 1e-3, (pixel, late.min(), late.max())
     assert (np.diff(events.t) >= 0).all()
     # Several events per pixel in one frame step, each at its own (checked) time.
@@ -120,7 +120,7 @@ def test_feed_returns_the_events_of_the_half_open_step():
     counts, previous = [], 0.0
     for t in steps:
         ev = emu.feed(np.exp(slopes * t).astype(np.float32), t)
-        assert ((ev.t > previous * 1e6 - 1) & (ev.t <= t * 1e6)).all()
+        assert ((ev.t >= round(previous * 1e6)) & (ev.t < round(t * 1e6))).all()  # ticks [t_prev, t)
         counts.append(len(ev))
         previous = t
     assert counts == [1, 1, 3]
