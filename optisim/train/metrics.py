@@ -1,0 +1,116 @@
+"""Depth-error metrics, as the paper reports them (L1 and % error against distance).
+
+All metrics are over *valid* pixels with a positive ground truth. They are computed from
+additive sums (:class:`ErrorSums`), so a whole evaluation set, a distance bin or one
+object distance are all the same arithmetic, batch by batch.
+
+============================  =============================================================
+metric                        definition (p prediction, g ground truth, n valid pixels)
+============================  =============================================================
+``l1_m``                      mean |p - g|, metres
+``relative_error_pct``        100 * sum |p - g| / sum g: the L1 as a percentage of the
+                              mean true depth (at one object distance: of that distance)
+``rmse_m``                    sqrt(mean (p - g)^2), metres
+``abs_rel``                   mean |p - g| / g
+``delta_1_25``                share of pixels with max(p / g, g / p) < 1.25
+============================  =============================================================
+
+Example:
+    >>> import numpy as np
+    >>> m = depth_errors(np.array([1.0, 2.0]), np.array([1.0, 1.5]), np.array([True, True]))
+    >>> m["l1_m"], m["rmse_m"]
+    (0.25, 0.3535533905932738)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+#: Width of the ground-truth depth bins, metres.
+BIN_WIDTH = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class ErrorSums:
+    """Sufficient statistics of depth errors over a set of pixels; they add with ``+``."""
+
+    pixels: int = 0
+    """Number of pixels."""
+    abs_error: float = 0.0
+    """sum |p - g|."""
+    squared_error: float = 0.0
+    """sum (p - g)^2."""
+    relative_error: float = 0.0
+    """sum |p - g| / g."""
+    depth: float = 0.0
+    """sum g."""
+    within_1_25: int = 0
+    """Number of pixels with max(p / g, g / p) < 1.25."""
+
+    @classmethod
+    def of(cls, pred: np.ndarray, gt: np.ndarray) -> ErrorSums:
+        """The sums over paired 1-D arrays of predicted and true depths (g > 0)."""
+        p, g = np.asarray(pred, np.float64).ravel(), np.asarray(gt, np.float64).ravel()
+        err = np.abs(p - g)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.maximum(p / g, g / p)
+        return cls(pixels=int(p.size), abs_error=float(err.sum()), squared_error=float((err * err).sum()),
+                   relative_error=float((err / g).sum()), depth=float(g.sum()),
+                   within_1_25=int((ratio < 1.25).sum()))
+
+    def __add__(self, other: ErrorSums) -> ErrorSums:
+        return ErrorSums(*(getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)))
+
+    def summary(self) -> dict[str, Any]:
+        """The metrics of the module docstring (None for each when there are no pixels)."""
+        n = self.pixels
+        if n == 0:
+            return {"pixels": 0, "l1_m": None, "relative_error_pct": None, "rmse_m": None, "abs_rel": None,
+                    "delta_1_25": None}
+        return {
+            "pixels": n,
+            "l1_m": self.abs_error / n,
+            "relative_error_pct": 100.0 * self.abs_error / self.depth,
+            "rmse_m": math.sqrt(self.squared_error / n),
+            "abs_rel": self.relative_error / n,
+            "delta_1_25": self.within_1_25 / n,
+        }
+
+
+def valid_pixels(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paired predictions and ground truths where ``valid`` and the ground truth is positive."""
+    mask = np.asarray(valid, bool) & (np.asarray(gt) > 0)
+    return np.asarray(pred)[mask], np.asarray(gt)[mask]
+
+
+def depth_errors(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict[str, Any]:
+    """All metrics over the valid pixels of same-shaped prediction and ground-truth arrays."""
+    return ErrorSums.of(*valid_pixels(pred, gt, valid)).summary()
+
+
+def binned_sums(pred: np.ndarray, gt: np.ndarray, bin_width: float = BIN_WIDTH) -> dict[int, ErrorSums]:
+    """:class:`ErrorSums` per ground-truth depth bin ``k`` = [k w, (k + 1) w) of paired 1-D arrays."""
+    p, g = np.asarray(pred, np.float64).ravel(), np.asarray(gt, np.float64).ravel()
+    bins = np.floor(g / bin_width).astype(np.int64)
+    return {int(k): ErrorSums.of(p[bins == k], g[bins == k]) for k in np.unique(bins)}
+
+
+def add_into(table: dict[Any, ErrorSums], key: Any, sums: ErrorSums) -> None:
+    """Accumulate ``sums`` under ``key``."""
+    table[key] = table.get(key, ErrorSums()) + sums
+
+
+def binned_errors(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray,
+                  bin_width: float = BIN_WIDTH) -> list[dict[str, Any]]:
+    """Metrics per ground-truth depth bin, non-empty bins only, nearest first."""
+    return bin_table(binned_sums(*valid_pixels(pred, gt, valid), bin_width), bin_width)
+
+
+def bin_table(sums: dict[int, ErrorSums], bin_width: float = BIN_WIDTH) -> list[dict[str, Any]]:
+    """Rows ``{"depth_lo_m", "depth_hi_m", **metrics}`` of binned sums, nearest first."""
+    return [{"depth_lo_m": round(k * bin_width, 9), "depth_hi_m": round((k + 1) * bin_width, 9), **sums[k].summary()}
+            for k in sorted(sums)]
