@@ -71,13 +71,13 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
                 p, g = valid_pixels(pred[j], depth[j], valid[j])
                 for k, sums in binned_sums(p, g).items():
                     add_into(by_bin, k, sums)
-                for k, sums in binned_sums(np.full_like(g, mean_depth), g).items():
+                for k, sums in binned_sums(np.full(g.shape, mean_depth), g).items():
                     add_into(base_bin, k, sums)
                 distance = float(batch["object_distance"][j])
                 if math.isfinite(distance):
                     key = round(distance, 6)
                     add_into(by_object, key, ErrorSums.of(p, g))
-                    add_into(base_object, key, ErrorSums.of(np.full_like(g, mean_depth), g))
+                    add_into(base_object, key, ErrorSums.of(np.full(g.shape, mean_depth), g))
                     object_samples[key] = object_samples.get(key, 0) + 1
                 if len(shown) < plot_samples_count:
                     shown.append({"event_frame": batch["event_frame"][j].sum(0).numpy(), "pred": pred[j],
