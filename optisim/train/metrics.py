@@ -10,6 +10,7 @@ metric                        definition (p prediction, g ground truth, n valid 
 ``l1_m``                      mean |p - g|, metres
 ``relative_error_pct``        100 * sum |p - g| / sum g: the L1 as a percentage of the
                               mean true depth (at one object distance: of that distance)
+``bias_m``                    mean (p - g), metres: positive when the network overestimates
 ``rmse_m``                    sqrt(mean (p - g)^2), metres
 ``abs_rel``                   mean |p - g| / g
 ``delta_1_25``                share of pixels with max(p / g, g / p) < 1.25
@@ -42,6 +43,8 @@ class ErrorSums:
     """Number of pixels."""
     abs_error: float = 0.0
     """sum |p - g|."""
+    signed_error: float = 0.0
+    """sum (p - g)."""
     squared_error: float = 0.0
     """sum (p - g)^2."""
     relative_error: float = 0.0
@@ -58,7 +61,8 @@ class ErrorSums:
         err = np.abs(p - g)
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.maximum(p / g, g / p)
-        return cls(pixels=int(p.size), abs_error=float(err.sum()), squared_error=float((err * err).sum()),
+        return cls(pixels=int(p.size), abs_error=float(err.sum()), signed_error=float((p - g).sum()),
+                   squared_error=float((err * err).sum()),
                    relative_error=float((err / g).sum()), depth=float(g.sum()),
                    within_1_25=int((ratio < 1.25).sum()))
 
@@ -69,12 +73,13 @@ class ErrorSums:
         """The metrics of the module docstring (None for each when there are no pixels)."""
         n = self.pixels
         if n == 0:
-            return {"pixels": 0, "l1_m": None, "relative_error_pct": None, "rmse_m": None, "abs_rel": None,
-                    "delta_1_25": None}
+            return {"pixels": 0, "l1_m": None, "relative_error_pct": None, "bias_m": None, "rmse_m": None,
+                    "abs_rel": None, "delta_1_25": None}
         return {
             "pixels": n,
             "l1_m": self.abs_error / n,
             "relative_error_pct": 100.0 * self.abs_error / self.depth,
+            "bias_m": self.signed_error / n,
             "rmse_m": math.sqrt(self.squared_error / n),
             "abs_rel": self.relative_error / n,
             "delta_1_25": self.within_1_25 / n,

@@ -21,6 +21,8 @@ def test_metrics_worked_by_hand():
     # |errors| = 0, 0.5, 0.25, 0.5
     assert m["pixels"] == 4
     assert m["l1_m"] == pytest.approx(1.25 / 4)  # 0.3125 m
+    # signed errors 0 + 0.5 - 0.25 + 0.5 = 0.75
+    assert m["bias_m"] == pytest.approx(0.75 / 4)
     # squared errors 0 + 0.25 + 0.0625 + 0.25 = 0.5625; mean 0.140625; root 0.375
     assert m["rmse_m"] == pytest.approx(0.375)
     # |e| / g = 0, 1/3, 0.2, 0.25

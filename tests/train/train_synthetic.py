@@ -32,7 +32,7 @@ def depth_layout(rng: np.random.Generator, h: int, w: int, object_distance: floa
         depth[h // 5: h - h // 5, w // 5: w - w // 5] = object_distance
         return depth
     y, x = np.mgrid[0:h, 0:w] / max(h, w)
-    depth = rng.uniform(0.8, 2.6) + rng.uniform(-0.4, 0.4) * (x - 0.5) + rng.uniform(-0.4, 0.4) * (y - 0.5)
+    depth = rng.uniform(0.6, 2.8) + rng.uniform(-0.3, 0.3) * (x - 0.5) + rng.uniform(-0.3, 0.3) * (y - 0.5)
     for _ in range(rng.integers(1, 4)):
         top, left = rng.integers(0, h - h // 4), rng.integers(0, w - w // 4)
         bh, bw = rng.integers(h // 4, h // 2 + 1), rng.integers(w // 4, w // 2 + 1)
