@@ -430,9 +430,11 @@ class Rig:
     projector_rotation: Vec3 = (0.0, 0.0, 0.0)
     """Projector orientation relative to the camera, Euler degrees (x, y, z about fixed
     axes); zero points it along the camera's optical axis."""
-    projector_mount: Literal["rig", "world"] = "rig"
-    """"rig": the projector moves with the camera; "world": it stays where the rig put
-    it at t = 0 (a projector on a tripod)."""
+    projector_mount: Literal["rig", "world"] = "world"
+    """"world": the projector stays where the rig put it at t = 0 (a projector on a
+    tripod beside the paper's servo rig; the default, since a projector rocking with
+    the camera keeps its dots almost still in the image of a plain wall and fires
+    few events); "rig": it moves with the camera (a drone carrying its projector)."""
 
     def __post_init__(self) -> None:
         _vector(self.baseline, "baseline")

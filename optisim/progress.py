@@ -11,7 +11,10 @@ T = TypeVar("T")
 
 
 def progress(items: Iterable[T] | None = None, *, total: int | None = None, desc: str = "", unit: str = "it",
-             enabled: bool = True) -> tqdm:
-    """A tqdm bar on stderr showing count, rate and time left; ``enabled=False`` hides it."""
-    return tqdm(items, total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True,
-                smoothing=0.1, leave=True)
+             initial: int = 0, enabled: bool = True) -> tqdm:
+    """A tqdm bar on stderr showing count, rate and time left; ``enabled=False`` hides it.
+
+    ``initial`` counts work already done (a resumed build) without skewing the rate.
+    """
+    return tqdm(items, total=total, desc=desc, unit=unit, initial=initial, disable=not enabled,
+                dynamic_ncols=True, smoothing=0.1, leave=True)

@@ -232,7 +232,7 @@ def test_scaled_motion_over_scaled_window_matches_remark_2():
 
 
 def test_projector_rides_on_the_rig_at_its_baseline():
-    rig = Rig(baseline=(0.05, 0.0, 0.0), projector_rotation=(0.0, -5.0, 0.0))
+    rig = Rig(baseline=(0.05, 0.0, 0.0), projector_rotation=(0.0, -5.0, 0.0), projector_mount="rig")
     servo = ServoOscillation(amplitude=10.0)
     times = np.linspace(0, 1, 11)
     camera, projector = rig.camera_pose(servo, times), rig.projector_pose(servo, times)

@@ -50,7 +50,7 @@ class ProjectorConfig:
     """If > 0, keep only this many dots (a random subset of the Poisson-disk set)."""
     dot_size: float = 0.0008
     """Angular diameter of a dot, radians."""
-    brightness: float = 1.0
+    brightness: float = 100.0
     """Radiance of a white Lambertian surface 1 m away inside a dot (relative units)."""
     ambient: float = 0.0
     """Radiance of a dim uniform ambient light; 0 = the dark scene of the paper."""

@@ -1,0 +1,68 @@
+"""``optisim dataset build|verify|show``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 40
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dataset", help="build, verify and look at datasets of event frames with depth")
+    verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
+
+    b = verbs.add_parser("build", help="build a dataset from a recipe (dataset/*.toml)",
+                         description="Build the shards of a recipe; --resume continues a killed build.")
+    b.add_argument("recipe", help="recipe file or built-in name (quick, planar_wall, clutter_eval, box_obstacle_eval)")
+    b.add_argument("--out", required=True, type=Path, help="dataset directory")
+    b.add_argument("--workers", type=int, default=1, help="parallel workers (default 1)")
+    b.add_argument("--executor", choices=["local", "ray"], default="local", help="local process pool or Ray")
+    b.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    b.add_argument("--resume", action="store_true", help="skip shards already complete and verified")
+    b.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a recipe field (dotted TOML key), repeatable")
+    b.set_defaults(func=run_build)
+
+    v = verbs.add_parser("verify", help="recheck every shard's checksum against the manifest")
+    v.add_argument("path", type=Path)
+    v.set_defaults(func=run_verify)
+
+    s = verbs.add_parser("show", help="draw a grid of samples (event frame beside depth)")
+    s.add_argument("path", type=Path)
+    s.add_argument("--out", required=True, type=Path, help="PNG file")
+    s.add_argument("--count", type=int, default=6, help="samples to draw (default 6)")
+    s.set_defaults(func=run_show)
+
+
+def run_build(args: argparse.Namespace) -> int:
+    from ..factory.build import build_dataset
+    from ..factory.executors import make_executor
+    from ..factory.recipe import load_recipe
+
+    recipe = load_recipe(args.recipe, args.sets)
+    gpus = 1.0 if args.executor == "ray" and recipe.render.variant in ("cuda", "cuda_ad_mono") else 0.0
+    executor = make_executor(args.executor, args.workers, args.address, gpus)
+    meta = build_dataset(recipe, args.out, executor, resume=args.resume)
+    print(f"wrote {meta['samples']} samples in {len(meta['shards'])} shards to {args.out}")
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from ..factory.build import verify_dataset
+
+    problems = verify_dataset(args.path)
+    for problem in problems:
+        print(problem)
+    print(f"{args.path}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
+    return 0 if not problems else 1
+
+
+def run_show(args: argparse.Namespace) -> int:
+    from ..errors import OptisimError
+    from ..factory.build import show_dataset
+
+    if args.count < 1:
+        raise OptisimError("--count: must be at least 1")
+    print(f"wrote {show_dataset(args.path, args.out, args.count)}")
+    return 0

@@ -1,0 +1,225 @@
+"""The event-frame bank: a wall at many depths, seen by the moving event camera.
+
+For every speed factor, wall depth and motion phase, the wall facing the camera is
+rendered with the dot projector over the accumulation window, turned into events
+and accumulated into an event frame; one noise-only frame per phase stands for the
+blank background. Composed samples are filled from it pixel by pixel.
+
+A bank is cached under the hash of everything it depends on (aperture file, camera,
+projector, rig, motion, window, renderer, sensor, representation, bank settings) in
+``$OPTISIM_CACHE/banks`` (default ``~/.cache/optisim``): a second build with the same
+optics renders nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import h5py
+import numpy as np
+from scipy.signal import fftconvolve
+
+from .. import __version__, optics
+from ..config import to_dict
+from ..io import atomic_path, stable_hash
+from .observe import camera_for, events_to_frame, noise_frame, seeds, trajectory_for, window_start
+from .recipe import Recipe
+
+FORMAT = "optisim-bank/1"
+BACKGROUND = -1  # the depth index of an entry that stands for the blank background
+
+
+@dataclasses.dataclass(frozen=True)
+class BankEntry:
+    """One bank frame: speed factor, wall depth (or :data:`BACKGROUND`) and phase indices."""
+
+    speed: int
+    depth: int
+    phase: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Bank:
+    """Event frames of the wall: ``frames[speed, depth, phase]`` (C, H, W) each,
+    ``background[speed, phase]``, at ``depths`` metres."""
+
+    frames: np.ndarray
+    background: np.ndarray
+    depths: np.ndarray
+    parallax: tuple[float, float]
+    """Image shift of the dot pattern per unit of inverse depth, (x, y) pixels x metres:
+    the projector's baseline times the focal length in pixels."""
+    key: str
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.frames.shape[-3:]
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("OPTISIM_CACHE", Path.home() / ".cache" / "optisim"))
+
+
+def bank_dependencies(recipe: Recipe) -> dict:
+    """Everything the bank's bytes depend on (and nothing else, so other seeds or
+    sample counts share a bank)."""
+    from ..apertures import load_aperture
+
+    return {
+        "aperture_sha256": load_aperture(recipe.aperture).sha256,
+        **{k: to_dict(getattr(recipe, k)) for k in ("camera", "projector", "rig", "motion", "sequence", "render",
+                                                      "events", "representation", "bins", "bank")},
+        "version": __version__,
+    }
+
+
+def bank_key(recipe: Recipe) -> str:
+    return stable_hash(bank_dependencies(recipe))
+
+
+def bank_entries(recipe: Recipe) -> list[BankEntry]:
+    cfg = recipe.bank
+    entries = []
+    for s in range(len(cfg.speed_factors)):
+        for p in range(cfg.phases):
+            entries.append(BankEntry(s, BACKGROUND, p))
+            entries.extend(BankEntry(s, d, p) for d in range(cfg.depth_count))
+    return entries
+
+
+def parallax(recipe: Recipe) -> tuple[float, float]:
+    """Pixels the dot pattern moves per unit of 1/Z: u = u_inf + f_px * b / Z."""
+    camera = camera_for(recipe)
+    f_px = camera.lens.sensor_distance / camera.sensor.pixel_pitch
+    bx, by, _ = recipe.rig.baseline
+    return f_px * bx, f_px * by
+
+
+def wall_scene(depth: float, albedo: float):
+    from ..render.scene import scene_from_dict
+
+    # large enough to fill the view at any bank depth, with room for the motion's swing
+    size = [2.0 + 1.2 * depth, 2.0 + 0.8 * depth]
+    return scene_from_dict({"name": "bank_wall", "objects": {"wall": {
+        "type": "plane", "distance": depth, "size": size, "albedo": albedo}}})
+
+
+def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
+    """The (C, H, W) event frame of one bank entry (a pure function of recipe and entry)."""
+    from ..apertures import load_aperture
+    from ..render.frame import scene_renderer
+    from ..render.sequence import SequenceRenderer
+
+    cfg = recipe.bank
+    camera = camera_for(recipe)
+    render_seed, emulator_seed, phase = seeds(cfg.seed, entry.speed, entry.depth + 1, entry.phase)
+    start = window_start(recipe, phase, cfg.phase_span)
+    if entry.depth == BACKGROUND:
+        return noise_frame(recipe, camera, emulator_seed, start)
+    depth = float(cfg.depths[entry.depth])
+    trajectory = trajectory_for(recipe, cfg.speed_factors[entry.speed])
+    aperture = load_aperture(recipe.aperture)
+    render = dataclasses.replace(recipe.render, seed=render_seed)
+    sequence_cfg = dataclasses.replace(recipe.sequence, start=start)
+    convolve = cfg.renderer == "convolution"
+    if convolve:
+        render = dataclasses.replace(render, spp=cfg.sharp_spp, integrator="ptracer")
+        mask = None
+    else:
+        mask = aperture.raster(render.mask_resolution)
+    renderer = scene_renderer(wall_scene(depth, cfg.albedo), camera, mask, recipe.projector, render, recipe.rig,
+                              trajectory, start)
+    sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
+    frames = ((f.t, f.image) for f in sequence.frames())
+    if convolve:
+        psf = wall_psf(recipe.aperture, aperture.sha256, camera, depth, cfg.psf_spp, render_seed)
+        frames = ((t, coded_image(image, psf, aperture.open_fraction)) for t, image in frames)
+    return events_to_frame(frames, recipe, camera.sensor.height, camera.sensor.width, emulator_seed, start)
+
+
+def coded_image(sharp: np.ndarray, psf: np.ndarray, open_fraction: float) -> np.ndarray:
+    """The coded-aperture image of a plane at one depth from its pinhole image: each
+    point spread by the PSF, the light scaled by the mask's open fraction."""
+    return np.clip(fftconvolve(sharp, psf * open_fraction, mode="same"), 0.0, None).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=64)
+def wall_psf(aperture: str, sha256: str, camera, depth: float, spp: int, seed: int) -> np.ndarray:
+    """The rendered PSF at one depth on the camera's pixels, patch sized to its blur."""
+    from ..apertures import load_aperture
+    from ..render.psf import MASK_RESOLUTION, PSFSpec, pupil_kernel, render_psfs
+
+    ap = load_aperture(aperture)
+    lens = camera.lens
+    blur = float(optics.blur_diameter_px(depth, lens.focal_length, lens.f_number, lens.focus_distance,
+                                         camera.sensor.pixel_pitch))
+    size = 2 * int(np.ceil(blur / 2 + 4)) + 1
+    spec = PSFSpec(camera, size=size)
+    mask = ap.raster(MASK_RESOLUTION)
+    kernel = pupil_kernel(spec, mask, ap.f_number(lens.focal_length * 1e3))
+    return render_psfs(mask, spec, [depth], spp=spp, seed=seed, kernel=kernel)[0]
+
+
+def assemble(recipe: Recipe, results: dict[BankEntry, np.ndarray]) -> Bank:
+    cfg = recipe.bank
+    sample = next(iter(results.values()))
+    frames = np.zeros((len(cfg.speed_factors), cfg.depth_count, cfg.phases, *sample.shape), np.float32)
+    background = np.zeros((len(cfg.speed_factors), cfg.phases, *sample.shape), np.float32)
+    for entry, frame in results.items():
+        if entry.depth == BACKGROUND:
+            background[entry.speed, entry.phase] = frame
+        else:
+            frames[entry.speed, entry.depth, entry.phase] = frame
+    return Bank(frames, background, cfg.depths, parallax(recipe), bank_key(recipe))
+
+
+def bank_path(recipe: Recipe) -> Path:
+    return cache_dir() / "banks" / f"{bank_key(recipe)}.h5"
+
+
+def save_bank(bank: Bank, path: Path, dependencies: dict) -> None:
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["key"] = bank.key
+            f.attrs["dependencies"] = json.dumps(dependencies, sort_keys=True)
+            f.attrs["parallax"] = np.asarray(bank.parallax)
+            f.create_dataset("frames", data=bank.frames, compression="gzip", compression_opts=4, shuffle=True)
+            f.create_dataset("background", data=bank.background, compression="gzip", compression_opts=4)
+            f.create_dataset("depths", data=bank.depths)
+
+
+@functools.lru_cache(maxsize=2)
+def load_bank(path: str | Path) -> Bank | None:
+    """A cached bank, or None if there is none (or it is unreadable: it is rebuilt)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                return None
+            return Bank(f["frames"][...], f["background"][...], f["depths"][...],
+                        tuple(float(v) for v in f.attrs["parallax"]), str(f.attrs["key"]))
+    except (OSError, KeyError):
+        return None
+
+
+def build_bank(recipe: Recipe, run_tasks: Callable, progress: Callable[[int], None] | None = None) -> tuple[Path, bool]:
+    """Render the recipe's bank unless it is cached; returns its path and whether it was
+    rendered now. ``run_tasks(fn, args_list, on_done)`` is an executor's task runner."""
+    path = bank_path(recipe)
+    if load_bank(path) is not None:
+        return path, False
+    entries = bank_entries(recipe)
+    frames = run_tasks(render_entry, [(recipe, e) for e in entries], progress)
+    bank = assemble(recipe, dict(zip(entries, frames)))
+    save_bank(bank, path, bank_dependencies(recipe))
+    load_bank.cache_clear()
+    return path, True
+

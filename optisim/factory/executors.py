@@ -1,0 +1,184 @@
+"""Where the factory's tasks run: this process, a local process pool, or a Ray cluster.
+
+Every executor has one method, ``run(fn, tasks, on_done)``: call ``fn(*args)`` for each
+argument tuple, retry a failed task, report each result as it arrives, and return the
+results in task order. Tasks are pure functions of their arguments, so the results
+(and the files they write) do not depend on the executor or the number of workers.
+A task that still fails after its retries is reported, never dropped: ``run`` raises
+once the others have finished.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ..errors import OptisimError
+
+OnDone = Callable[[int, Any], None] | None
+
+
+class TaskFailed(OptisimError):
+    """Some tasks failed after their retries."""
+
+
+def _init_worker() -> None:
+    # one core per process: parallelism comes from processes; a single-threaded renderer
+    # is also what makes a render a pure function of its seed (see render.variant)
+    os.environ["OPTISIM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _describe(err: BaseException) -> str:
+    last = traceback.extract_tb(err.__traceback__)[-1:] if err.__traceback__ else []
+    where = f" ({last[0].filename.rsplit('/', 1)[-1]}:{last[0].lineno})" if last else ""
+    return f"{type(err).__name__}: {err}{where}"
+
+
+def _raise_failures(failures: dict[int, str], total: int) -> None:
+    if failures:
+        first = min(failures)
+        raise TaskFailed(f"{len(failures)} of {total} tasks failed after retries; task {first}: {failures[first]}")
+
+
+class LocalExecutor:
+    """Tasks in this process (``workers=1``) or a pool of fresh worker processes.
+
+    Workers are started with the ``spawn`` method: Mitsuba and drjit hold threads and
+    device state that must not be forked.
+    """
+
+    def __init__(self, workers: int = 1, retries: int = 2) -> None:
+        if workers < 1:
+            raise OptisimError(f"--workers {workers}: must be at least 1")
+        self.workers = workers
+        self.retries = retries
+
+    def run(self, fn: Callable, tasks: Sequence[tuple], on_done: OnDone = None) -> list:
+        results: list[Any] = [None] * len(tasks)
+        failures: dict[int, str] = {}
+        if self.workers == 1:
+            for i, args in enumerate(tasks):
+                for attempt in range(self.retries + 1):
+                    try:
+                        results[i] = fn(*args)
+                        break
+                    except OptisimError:
+                        raise
+                    except Exception as err:  # a task's crash: retried, then reported
+                        if attempt == self.retries:
+                            failures[i] = _describe(err)
+                if i not in failures and on_done is not None:
+                    on_done(i, results[i])
+            _raise_failures(failures, len(tasks))
+            return results
+        attempts = dict.fromkeys(range(len(tasks)), 0)
+        context = multiprocessing.get_context("spawn")
+        pending = list(range(len(tasks)))
+        while pending:
+            with cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker) as pool:
+                futures = {pool.submit(fn, *tasks[i]): i for i in pending}
+                pending = []
+                broken = False
+                while futures:
+                    done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+                    for future in done:
+                        i = futures.pop(future)
+                        try:
+                            results[i] = future.result()
+                        except OptisimError:
+                            pool.shutdown(cancel_futures=True)
+                            raise
+                        except Exception as err:
+                            attempts[i] += 1
+                            if attempts[i] > self.retries:
+                                failures[i] = _describe(err)
+                            elif isinstance(err, cf.process.BrokenProcessPool):
+                                pending.append(i)
+                                broken = True
+                            else:
+                                futures[pool.submit(fn, *tasks[i])] = i
+                            continue
+                        if on_done is not None:
+                            on_done(i, results[i])
+                    if broken:  # a worker died (killed, out of memory): restart the pool
+                        pending.extend(futures.values())
+                        futures = {}
+        _raise_failures(failures, len(tasks))
+        return results
+
+
+def _ray_call(fn: Callable, args: tuple) -> Any:
+    _init_worker()
+    return fn(*args)
+
+
+class RayExecutor:
+    """Each task a Ray task with retries (``num_gpus`` when rendering on the GPU).
+
+    Connects to a running cluster with ``address`` (``ray start --head`` on the head
+    node, the output directory on a filesystem every node sees), or starts a local
+    one with ``workers`` CPUs. Install with ``pip install .[ray]``.
+    """
+
+    def __init__(self, address: str | None = None, workers: int = 2, gpus_per_task: float = 0.0,
+                 retries: int = 2) -> None:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise OptisimError("the Ray executor needs Ray: pip install '.[ray]'") from None
+        self.address = address
+        self.workers = workers
+        self.gpus_per_task = gpus_per_task
+        self.retries = retries
+
+    def _connect(self) -> None:
+        import ray
+
+        if ray.is_initialized():
+            return
+        if self.address:
+            ray.init(address=self.address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"OPTISIM_THREADS": "1"}})
+
+    def run(self, fn: Callable, tasks: Sequence[tuple], on_done: OnDone = None) -> list:
+        import ray
+
+        self._connect()
+        remote = ray.remote(num_cpus=1, num_gpus=self.gpus_per_task, max_retries=self.retries,
+                            retry_exceptions=True)(_ray_call)
+        refs = {remote.remote(fn, args): i for i, args in enumerate(tasks)}
+        results: list[Any] = [None] * len(tasks)
+        failures: dict[int, str] = {}
+        waiting = list(refs)
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1)
+            i = refs[done[0]]
+            try:
+                results[i] = ray.get(done[0])
+            except Exception as err:  # RayTaskError wraps the task's own exception
+                cause = getattr(err, "cause", None) or err
+                if isinstance(cause, OptisimError):
+                    raise OptisimError(str(cause)) from None
+                failures[i] = _describe(cause)
+                continue
+            if on_done is not None:
+                on_done(i, results[i])
+        _raise_failures(failures, len(tasks))
+        return results
+
+
+def make_executor(kind: str = "local", workers: int = 1, address: str | None = None, gpus_per_task: float = 0.0):
+    if kind == "local":
+        return LocalExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(address=address, workers=workers, gpus_per_task=gpus_per_task)
+    raise OptisimError(f"--executor {kind!r}: expected local or ray")
