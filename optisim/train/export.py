@@ -73,17 +73,24 @@ def export_onnx(run_dir: str | Path, path: str | Path) -> OnnxExport:
         OptisimError: the run cannot be read, onnxscript is missing, or onnxruntime's
             output differs from torch's by more than :data:`PARITY_TOLERANCE`.
     """
+    path = Path(path)
+    if path.suffix != ".onnx":
+        raise OptisimError(f"{path}: the ONNX file name must end in .onnx")
+    model, _, record = load_trained_model(run_dir, "cpu")
+    return export_model(model, path, {"config_hash": record["config_hash"]})
+
+
+def export_model(model: DepthNet, path: Path, metadata: dict[str, str] | None = None) -> OnnxExport:
+    """Export ``model`` (on the CPU, in eval mode) to ``path``, checked against torch."""
     import onnx
 
     try:
         import onnxscript  # noqa: F401  (torch's ONNX exporter needs it)
     except ImportError:
         raise OptisimError("ONNX export needs the onnxscript package: pip install onnxscript") from None
-    path = Path(path)
-    if path.suffix != ".onnx":
-        raise OptisimError(f"{path}: the ONNX file name must end in .onnx")
-    model, config, record = load_trained_model(run_dir, "cpu")
-    inputs = parity_inputs(config.model.in_channels)
+    model = model.cpu().eval()
+    config = model.config
+    inputs = parity_inputs(config.in_channels)
     # traced at batch 2 (torch.export specialises sizes of 1); sizes of 1 still run
     batch, height, width = (torch.export.Dim(name, min=1) for name in ("batch", "height", "width"))
     with atomic_path(path) as tmp:
@@ -97,11 +104,10 @@ def export_onnx(run_dir: str | Path, path: str | Path) -> OnnxExport:
         proto = onnx.load(str(tmp))
         for key, value in {
             "producer": f"optisim {__version__}",
-            "model_config": json.dumps(to_dict(config.model)),
-            "config_hash": record["config_hash"],
+            "model_config": json.dumps(to_dict(config)),
             "input": "event_frame: (batch, channels, height, width) float32 events per pixel",
-            "output": "depth: (batch, 1, height, width) float32 metres "
-                      f"in [{config.model.min_depth}, {config.model.max_depth}]",
+            "output": f"depth: (batch, 1, height, width) float32 metres in [{config.min_depth}, {config.max_depth}]",
+            **(metadata or {}),
         }.items():
             proto.metadata_props.add(key=key, value=value)
         onnx.save(proto, str(tmp))

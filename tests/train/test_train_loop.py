@@ -160,3 +160,10 @@ def _leaf_keys(table, prefix=""):
             yield from _leaf_keys(value, f"{prefix}{key}.")
         else:
             yield f"{prefix}{key}"
+
+
+def test_worker_processes_do_not_change_the_result(data, tmp_path):
+    runs = [train_model(tiny_config(epochs=1, **{"data.num_workers": n}), data, tmp_path / f"w{n}", progress=False)
+            for n in (0, 2)]
+    a, b = (load_file(run / "checkpoint.safetensors") for run in runs)
+    assert all((a[k] == b[k]).all() for k in a if k.startswith("model."))
