@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -184,3 +185,12 @@ def test_bad_inputs_are_one_line_errors(tmp_path, dataset_dir):
     one_line_error(lambda: EventDepthDataset(root), "not an optisim dataset manifest")
     (root / "manifest.json").write_text("{not json")
     one_line_error(lambda: EventDepthDataset(root), "not valid JSON")
+
+
+def test_a_shard_shorter_than_its_manifest_entry_is_named(dataset_dir):
+    root, _ = dataset_dir
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["shards"][1]["samples"] = 4  # the file holds 3
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    ds = EventDepthDataset(root)
+    one_line_error(lambda: ds[6], "shard-00001.h5: holds 3 samples, the manifest lists 4")

@@ -13,7 +13,7 @@ key                    shape, dtype      meaning
 =====================  ================  ==========================================
 
 Reading is lazy: ``__init__`` reads the manifest and looks at the first shard's layout
-(opening and closing it); the HDF5 files an item is read from are opened on first use
+(opening and closing it; all shards of a dataset share it); the HDF5 files an item is read from are opened on first use
 in each process, so the dataset is safe in a ``DataLoader`` with forked workers.
 
 Augmentation (random crop, opt-in flips, event-count noise) is a pure function of
@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import h5py
+import hdf5plugin  # noqa: F401  (registers the Blosc / Zstd filters compressed shards may use)
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -244,7 +245,12 @@ class EventDepthDataset(Dataset):
         if self._pid != os.getpid():  # a forked worker must not reuse its parent's handles
             self._files, self._pid = {}, os.getpid()
         if shard not in self._files:
-            self._files[shard] = h5py.File(self.shards[shard], "r")
+            f = h5py.File(self.shards[shard], "r")
+            held, listed = len(f["event_frame"]), int(self._starts[shard + 1] - self._starts[shard])
+            if held != listed:
+                f.close()
+                raise OptisimError(f"{self.shards[shard]}: holds {held} samples, the manifest lists {listed}")
+            self._files[shard] = f
         return self._files[shard]
 
     def __getstate__(self) -> dict[str, Any]:

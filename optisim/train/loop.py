@@ -45,7 +45,11 @@ def resolve_device(name: str | None) -> torch.device:
 
 
 def masked_l1(pred: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, int]:
-    """Mean |pred - depth| over valid pixels, and their number (0 gives a zero loss)."""
+    """Mean |pred - depth| over valid pixels with a return (depth > 0), and their number.
+
+    No such pixel gives a zero loss (and no gradient).
+    """
+    valid = valid & (depth > 0)
     count = int(valid.sum())
     err = torch.where(valid, (pred.float() - depth).abs(), torch.zeros((), device=pred.device))
     return err.sum() / max(count, 1), count
@@ -63,12 +67,14 @@ def learning_rate(step: int, total_steps: int, optim: OptimConfig) -> float:
     return optim.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
-def mean_valid_depth(dataset: EventDepthDataset) -> float:
-    """Mean ground-truth depth over the valid pixels of every sample (whole frames)."""
+def mean_valid_depth(dataset: EventDepthDataset, progress: bool = False) -> float:
+    """Mean ground-truth depth over the valid pixels (depth > 0) of every sample, whole frames."""
     total, count = 0.0, 0
-    for depth, valid in dataset.depth_arrays():
-        total += float(depth[valid].sum(dtype=np.float64))
-        count += int(valid.sum())
+    for depth, valid in progress_bar(dataset.depth_arrays(), total=len(dataset), desc="mean depth", unit="sample",
+                                     enabled=progress):
+        returns = depth[valid & (depth > 0)]
+        total += float(returns.sum(dtype=np.float64))
+        count += returns.size
     if count == 0:
         raise OptisimError(f"{dataset.root}: no valid depth pixel in the training samples")
     return total / count
@@ -199,7 +205,7 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
                                "or choose another --out")
         ensure_writable_dir(out_dir)
         record = {"format": RUN_FORMAT, "config_hash": config.hash,
-                  "train_data": {**train_record, "mean_depth_m": mean_valid_depth(train_set)},
+                  "train_data": {**train_record, "mean_depth_m": mean_valid_depth(train_set, progress)},
                   "val_data": _data_record(val_set) if val_set is not None else None}
 
     with torch.random.fork_rng(devices=[]):
