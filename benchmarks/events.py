@@ -3,9 +3,12 @@
 Input: the dot pattern of the projector seen through the open mask (discs of the
 blur diameter, intensity 1 on an unlit background of exact zeros) sliding 0.5 px
 per frame, as the rocking camera sees it, at 346 x 260 (8 px discs) and
-1280 x 720 (30 px discs, the blur at 1 m of the paper's camera). Each emulator is
-measured on the same frames, presets ``clean`` and ``default``, on the CPU with the
-torch threads given, and on CUDA when there is one.
+1280 x 720 (30 px discs, the blur at 1 m of the paper's camera). Two densities:
+``dense``, dots 3 diameters apart (a tenth of the pixels lit; every edge pixel
+crossing from dark to lit fires ~28 events, so about a third of all pixels' worth
+of events per frame), and ``sparse``, 6 diameters apart. Each emulator is measured
+on the same frames, presets ``clean`` and ``default``, on the CPU with each torch
+thread count given, and on CUDA when there is one.
 
 Anchor: v2e (Delbruck, Hu & He 2021), the most used Python emulator, run on the same
 frames in the same run when ``--v2e-python`` names a Python that can import its
@@ -34,11 +37,14 @@ SPEED = 0.5  # pixels per frame
 FRAME_RATE = 2000.0  # frames per second of the sequence (0.5 ms apart)
 
 
-def dot_frames(height: int, width: int, diameter: float, n: int, seed: int = 0) -> np.ndarray:
+DENSITIES = {"dense": 3.0, "sparse": 6.0}  # dot spacing in diameters
+
+
+def dot_frames(height: int, width: int, diameter: float, n: int, spacing: float = 3.0, seed: int = 0) -> np.ndarray:
     """``n`` frames of discs sliding ``SPEED`` px per frame (float32, 0 background)."""
     rng = np.random.default_rng(seed)
     pad = int(np.ceil(SPEED * n)) + int(diameter) + 2
-    spacing = 3.0 * diameter
+    spacing = spacing * diameter
     n_dots = int((height + 2 * pad) * (width + 2 * pad) / spacing**2)
     cy = rng.uniform(-pad, height + pad, n_dots)
     cx = rng.uniform(-pad, width + pad, n_dots)
@@ -121,40 +127,49 @@ def time_v2e(python: str, frames: np.ndarray, threads: int, repeats: int) -> tup
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=200, help="frames per sequence (default 200)")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
-    parser.add_argument("--repeats", type=int, default=3, help="runs per measurement, best kept (default 3)")
+    parser.add_argument("--frames", type=int, default=100, help="frames per sequence (default 100)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch CPU threads (default 1 2)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per optisim measurement, best kept (default 3)")
     parser.add_argument("--v2e-python", default=os.environ.get("OPTISIM_V2E_PYTHON", "/tmp/v2e-venv/bin/python"),
                         help="a Python that can import v2e's v2ecore, for the anchor")
     parser.add_argument("--sizes", nargs="+", choices=list(SIZES), default=list(SIZES))
+    parser.add_argument("--densities", nargs="+", choices=list(DENSITIES), default=list(DENSITIES))
     args = parser.parse_args()
 
     import torch
 
-    torch.set_num_threads(args.threads)
-    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    print(f"torch {torch.__version__}, {args.threads} CPU thread(s), devices: {', '.join(devices)}; "
-          f"{args.frames} frames, dots sliding {SPEED} px/frame")
-    print(f"{'size':>9} {'emulator':>16} {'device':>6} {'frames/s':>10} {'Mev/s':>8} {'ev/frame':>9}")
+    cuda = torch.cuda.is_available()
+    print(f"torch {torch.__version__}, CUDA {'yes' if cuda else 'no'}; {args.frames} frames per sequence, "
+          f"dots sliding {SPEED} px/frame; best of {args.repeats} runs (v2e: 1 run)")
+    print(f"{'size':>9} {'scene':>6} {'emulator':>16} {'device':>9} {'frames/s':>9} {'Mev/s':>7} {'ev/frame':>9}")
+
+    def row(size, scene, name, device, seconds, count):
+        fps = (args.frames - 1) / seconds
+        print(f"{size:>9} {scene:>6} {name:>16} {device:>9} {fps:9.0f} {count / seconds / 1e6:7.2f} "
+              f"{count / (args.frames - 1):9.0f}")
+        return fps
+
     for size in args.sizes:
         h, w, diameter = SIZES[size]
-        frames = dot_frames(h, w, diameter, args.frames)
-        rates = {}
-        for device in devices:
-            for preset in ("clean", "default"):
-                seconds, count = time_optisim(frames, preset, device, args.repeats)
-                rates[(preset, device)] = (args.frames - 1) / seconds
-                print(f"{size:>9} {'optisim ' + preset:>16} {device:>6} {rates[(preset, device)]:10.0f} "
-                      f"{count / seconds / 1e6:8.2f} {count / (args.frames - 1):9.0f}")
-        v2e = time_v2e(args.v2e_python, frames, args.threads, args.repeats)
-        if isinstance(v2e, str):
-            print(f"{size:>9} {'v2e clean':>16} {'cpu':>6}  anchor not measured: {v2e}")
-        else:
-            seconds, count = v2e
-            fps = (args.frames - 1) / seconds
-            print(f"{size:>9} {'v2e clean':>16} {'cpu':>6} {fps:10.0f} {count / seconds / 1e6:8.2f} "
-                  f"{count / (args.frames - 1):9.0f}")
-            print(f"{size:>9} optisim clean / v2e clean on the CPU: {rates[('clean', 'cpu')] / fps:.2f}x")
+        for scene in args.densities:
+            frames = dot_frames(h, w, diameter, args.frames, DENSITIES[scene])
+            for threads in args.threads:
+                torch.set_num_threads(threads)
+                cpu = f"cpu x{threads}"
+                fps = {}
+                for preset in ("clean", "default"):
+                    fps[preset] = row(size, scene, f"optisim {preset}", cpu, *time_optisim(frames, preset, "cpu",
+                                                                                            args.repeats))
+                v2e = time_v2e(args.v2e_python, frames, threads, 1)
+                if isinstance(v2e, str):
+                    print(f"{size:>9} {scene:>6} {'v2e clean':>16} {cpu:>9}  anchor not measured: {v2e}")
+                else:
+                    anchor = row(size, scene, "v2e clean", cpu, *v2e)
+                    print(f"{size:>9} {scene:>6} {'ratio':>16} {cpu:>9}  optisim clean / v2e clean = "
+                          f"{fps['clean'] / anchor:.1f}x")
+            if cuda:
+                for preset in ("clean", "default"):
+                    row(size, scene, f"optisim {preset}", "cuda", *time_optisim(frames, preset, "cuda", args.repeats))
     return 0
 
 

@@ -37,6 +37,41 @@ from .config import EmulatorConfig
 from .stream import MICROSECONDS, Events
 
 
+# On the CPU, boolean results and their indices come from numpy views of the same
+# memory: torch's CPU kernels for these are several times slower.
+
+
+def _outside(diff: torch.Tensor, upper: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
+    """``diff >= upper or diff <= lower``, element-wise."""
+    if diff.device.type == "cpu":
+        d = diff.numpy()
+        return torch.from_numpy((d >= upper.numpy()) | (d <= lower.numpy()))
+    return (diff >= upper) | (diff <= lower)
+
+
+def _above(x: torch.Tensor, value: float) -> torch.Tensor:
+    """``x > value``, element-wise."""
+    if x.device.type == "cpu":
+        return torch.from_numpy(x.numpy() > value)
+    return x > value
+
+
+def _nonzero(mask: torch.Tensor) -> torch.Tensor:
+    """Indices of the true entries of a 1-D boolean tensor."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return torch.nonzero(mask).squeeze(1)
+
+
+def _min_max(x: torch.Tensor) -> tuple[float, float]:
+    """Smallest and largest entry (NaN if any is NaN)."""
+    if x.device.type == "cpu":
+        a = x.numpy()
+        return float(a.min()), float(a.max())
+    lo, hi = torch.aminmax(x)
+    return lo.item(), hi.item()
+
+
 def log_intensity(intensity, config: EmulatorConfig):
     """The photoreceptor's log response, linear near zero.
 
@@ -163,14 +198,13 @@ class EventEmulator:
             signal = self._low_pass(signal, frame, dt)
         drift = None if self._leak is None else self._leak * dt
         end = signal if drift is None else signal + drift
-        diff = end - self._ref
-        candidate = (diff >= self.threshold_on) | (diff <= self._minus_threshold_off)
+        candidate = _outside(end - self._ref, self.threshold_on, self._minus_threshold_off)
         if self._blind_until is not None:
-            candidate |= self._blind_until > t0
+            candidate |= _above(self._blind_until, t0)  # still held in reset, or released in this step
         noise = self._shot_noise(frame, dt) if cfg.shot_noise_rate_hz > 0 else None
         if noise is not None:
             candidate[noise[0]] = True
-        idx = torch.nonzero(candidate).squeeze(1)
+        idx = _nonzero(candidate)
 
         events = Events.empty()
         if len(idx):
@@ -202,7 +236,7 @@ class EventEmulator:
             raise OptisimError(f"frame at t={t:.6f} s has shape {tuple(x.shape)}, "
                                f"expected ({self.height}, {self.width})")
         x = x.reshape(-1).to(torch.float32)
-        lo, hi = (v.item() for v in torch.aminmax(x))
+        lo, hi = _min_max(x)
         if math.isnan(lo) or math.isnan(hi):
             raise OptisimError(f"frame at t={t:.6f} s: intensity contains NaN")
         if lo < 0 or math.isinf(hi):
@@ -236,7 +270,7 @@ class EventEmulator:
         pixel, s, on = pixel[keep], s[keep], on[keep]
         if len(pixel) == 0:
             return None
-        order = torch.argsort(pixel * 2.0 + s, stable=True)  # by pixel, then time (s < 1)
+        order = torch.argsort(pixel.double() * 2 + s.double())  # by pixel, then time (s < 1)
         return pixel[order], s[order], on[order]
 
     def _events(self, idx: torch.Tensor, j: torch.Tensor, s: torch.Tensor, p: torch.Tensor, t0: float,
@@ -249,9 +283,10 @@ class EventEmulator:
         """
         t0_us = t0 * MICROSECONDS
         base = math.floor(t0_us + 1e-6)
-        # Ticks counted from the step's first: small integers, sorted by a radix sort.
-        tick = torch.ceil(s.double().mul_(dt * MICROSECONDS).add_(t0_us - base - 1e-6)).sub_(1).clamp_min_(0)
-        tick = tick.cpu().numpy().astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
+        # Ticks counted from the step's first, ceil(t) - 1 = ceil(t - 1): small integers,
+        # sorted by a radix sort.
+        tick = (s * (dt * MICROSECONDS)).add_(t0_us - base - 1 - 1e-6).ceil_().clamp_min_(0).cpu().numpy()
+        tick = tick.astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
         order = np.argsort(tick, kind="stable")
         pixel = idx.cpu().numpy()[j.cpu().numpy()[order]]
         t = tick[order].astype(np.int64)
@@ -266,10 +301,14 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
     ``E(s) = start + (end - start) s`` for s in [0, 1] is each pixel's photoreceptor
     output over the step, ``ref`` the memorised value. A pixel fires when
     ``E - ref`` reaches ``th_on`` or ``-th_off``; it is then blind for
-    ``refractory`` (a fraction of the step) and memorises ``E`` at release. As ``E``
-    is linear within the step, the events up to the pixel's next noise event are
-    evenly spaced, a threshold's worth of change plus the refractory period apart,
-    and all of them are found at once: a round per noise event, not per event.
+    ``refractory`` (a fraction of the step) and memorises ``E`` at release.
+
+    A pixel's noise events cut its step into segments, and each segment starts from
+    a state known in advance (the reset after its noise event), so all segments are
+    solved at once. As ``E`` is linear, a segment's crossings are evenly spaced,
+    a threshold's worth of change plus the refractory period apart. Only a noise
+    event that falls in the reset after a crossing (and is lost) merges two segments
+    and needs another pass.
 
     Args:
         s_free: float64 time at which each pixel's reset releases (0 if not blind,
@@ -281,107 +320,174 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
         (j, s, p, ref, s_free): per event the compact pixel index, time in the step
         and polarity (uint8, 1 = ON), then the new memorised values and releases.
     """
-    device = ref.device
     slope = end - start
-    out_j, out_s, out_p = [], [], []
-    if s_free is not None:
+    if s_free is not None:  # resets released in this step memorise the input then
         released = (s_free > 0) & (s_free <= 1)
-        if released.any():
-            ref = torch.where(released, torch.addcmul(start, slope, s_free.float()), ref)
-        active = torch.nonzero(s_free <= 1).squeeze(1)
-    else:
-        active = None  # every pixel, without copying
+        ref = torch.where(released, torch.addcmul(start, slope, s_free.clamp_max(1).float()), ref)
     if noise is not None:
         noise_j, noise_s, noise_on = noise
+        if s_free is not None:  # noise during a reset carried over from the last step is lost
+            alive = noise_s.double() >= s_free.index_select(0, noise_j)
+            noise = noise_j[alive], noise_s[alive], noise_on[alive]
+        if not len(noise[0]):
+            noise = None
+    if noise is None:
+        return _solve(start, slope, ref, th_on, th_off, s_free, refractory)
 
-    def pick(x: torch.Tensor) -> torch.Tensor:
-        return x if active is None else x[active]
+    # Pixels with noise events are solved apart: theirs may take several passes.
+    noise_j, noise_s, noise_on = noise
+    noisy = torch.unique_consecutive(noise_j)
+    quiet_mask = torch.ones(len(ref), dtype=torch.bool, device=ref.device)
+    quiet_mask[noisy] = False
+    quiet = _nonzero(quiet_mask)
+    ref, s_free = ref.clone(), None if s_free is None else s_free.clone()
+    out = []
+    for subset, sub_noise in ((quiet, None), (noisy, (torch.searchsorted(noisy, noise_j), noise_s, noise_on))):
+        take = partial(torch.index_select, dim=0, index=subset)
+        j, s, p, sub_ref, sub_free = _solve(take(start), take(slope), take(ref), take(th_on), take(th_off),
+                                            None if s_free is None else take(s_free), refractory, sub_noise)
+        out.append((subset.index_select(0, j), s, p))
+        ref.index_copy_(0, subset, sub_ref)
+        if s_free is not None:
+            s_free.index_copy_(0, subset, sub_free)
+    j, s, p = (torch.cat(parts) for parts in zip(*out))
+    return j, s, p, ref, s_free
 
-    def emit(j: torch.Tensor, s: torch.Tensor, p: torch.Tensor) -> None:
-        out_j.append(j)
-        out_s.append(s)
-        out_p.append(p)
 
-    while active is None or len(active):
-        index = torch.arange(len(ref), device=device) if active is None else active
-        a, k, r, t_on, t_off = pick(start), pick(slope), pick(ref), pick(th_on), pick(th_off)
-        s_noise = None
-        if noise is not None and len(noise_j):
-            if s_free is not None:  # noise during a reset is lost
-                alive = noise_s >= s_free[noise_j]
-                noise_j, noise_s, noise_on = noise_j[alive], noise_s[alive], noise_on[alive]
-            first = torch.full((len(ref),), math.inf, device=device)
-            first.scatter_reduce_(0, noise_j, noise_s, reduce="amin")
-            s_noise = pick(first)
-            s_noise = None if bool((s_noise > 1).all()) else s_noise
-        s_end = 1.0 if s_noise is None else s_noise.clamp_max(1)
-
-        # Crossings until the segment's end (the next noise event or the step's end).
-        up = k > 0
-        step = torch.where(up, t_on, -t_off)
-        s_first = ((r + step - a) / k).masked_fill_(k == 0, math.inf)  # a still pixel never crosses
-        period = step / k
-        if s_free is None:
-            e_end = a + k if s_noise is None else torch.addcmul(a, k, s_end)
-            count = torch.floor(e_end.sub_(r).div_(step)).clamp_min_(0)
-        else:
-            period += refractory
-            count = torch.floor((s_end - s_first) / period).add_(1).clamp_min_(0)
-            count = torch.where(s_first <= s_end, count, 0)
-        count = count.long()
-        fired = torch.nonzero(count).squeeze(1)
-        if len(fired):
-            c = count.index_select(0, fired)
-            rep = torch.repeat_interleave(fired, c, output_size=int(c.sum()))
-            take = partial(torch.index_select, dim=0, index=rep)
-            nth = torch.arange(len(rep), device=device) - take(torch.cumsum(count, 0) - count)
-            emit(rep if active is None else take(index),
-                 torch.addcmul(take(s_first), take(period), nth.float()).clamp_(0, 1), take(up).to(torch.uint8))
-
-        if s_free is None:
-            r = torch.addcmul(r, step, count.float())
-            free = None
-        else:  # the reset after the last crossing
-            last = torch.addcmul(s_first, period, (count - 1).float()).double()
-            free = torch.where(count > 0, last + refractory, pick(s_free))
-
-        noisy = None
-        if s_noise is not None:
-            noisy = s_noise <= 1
-            if free is not None:
-                noisy &= free <= s_noise.double()  # else the noise falls in a reset and is lost
-            if noisy.any():
-                sel, s_hit = index[noisy], s_noise[noisy]
-                taken = torch.searchsorted(noise_j, sel)  # each pixel's first remaining noise event
-                emit(sel, s_hit, noise_on[taken].to(torch.uint8))
-                keep = torch.ones(len(noise_j), dtype=torch.bool, device=device)
-                keep[taken] = False
-                noise_j, noise_s, noise_on = noise_j[keep], noise_s[keep], noise_on[keep]
-                if free is None:  # the noise event resets the pixel to the input there
-                    r = torch.where(noisy, torch.addcmul(a, k, s_noise.clamp_max(1)), r)
-                else:
-                    free = torch.where(noisy, s_noise.double() + refractory, free)
-
-        if free is not None:  # released resets memorise the input of that moment
-            back = free <= 1
-            r = torch.where(back, torch.addcmul(a, k, free.float().clamp_max(1)), r)
-            s_free[index] = free
-        if active is None:
-            ref = r
-        else:
-            ref[active] = r
-        if s_noise is None:
+def _solve(start, slope, ref, th_on, th_off, s_free, refractory, noise=None):
+    """:func:`fire` for pixels whose releases are applied and whose noise is alive."""
+    noise_j = noise_s = noise_on = None
+    if noise is not None:
+        noise_j, noise_s, noise_on = noise
+    while True:
+        seg = _segments(start, slope, ref, th_on, th_off, s_free, refractory, noise_j, noise_s)
+        if noise_j is None or s_free is None:
             break
-        # Pixels whose segment ended at a noise event go on from there.
-        more = s_noise <= 1
-        if free is not None:
-            more &= free <= 1
-        active = index[more]
+        lost = seg.lost_noise(noise_j)
+        if not bool(lost.any()):
+            break
+        keep = ~lost
+        noise_j, noise_s, noise_on = noise_j[keep], noise_s[keep], noise_on[keep]
+        if not len(noise_j):
+            noise_j = noise_s = noise_on = None
 
-    if out_j:
-        return torch.cat(out_j), torch.cat(out_s), torch.cat(out_p), ref, s_free
-    empty = torch.empty(0, device=device)
-    return empty.long(), empty, empty.to(torch.uint8), ref, s_free
+    j, s, p = seg.crossings()
+    if noise_j is not None:  # the noise events themselves
+        j, s = torch.cat([j, noise_j]), torch.cat([s, noise_s.double()])
+        p = torch.cat([p, noise_on.to(torch.uint8)])
+    ref, s_free = seg.final_state(s_free is not None)
+    return j, s, p, ref, s_free
+
+
+def _no_events(device: torch.device):
+    empty = torch.empty(0, dtype=torch.float64, device=device)
+    return empty.long(), empty, empty.to(torch.uint8)
+
+
+class _Segments:
+    """Crossings of a set of segments (one per pixel, plus one per noise event)."""
+
+    def __init__(self, **fields) -> None:
+        self.__dict__.update(fields)
+
+    def crossings(self):
+        """(segment's pixel, s as float64, polarity) of every threshold crossing."""
+        count = self.count
+        fired = _nonzero(count > 0)
+        device = count.device
+        if not len(fired):
+            return _no_events(device)
+        c = count.index_select(0, fired)
+        n = int(c.sum())
+        rep = torch.repeat_interleave(fired, c, output_size=n)
+        take = partial(torch.index_select, dim=0, index=rep)
+        # The n-th crossing of a segment, counted over all segments' crossings from the
+        # segment's first (at ``first``): s = s_first + period (n - first).
+        first = (torch.cumsum(count, 0) - count).double()
+        period = self.period.double()
+        base = self.s_first.double() - first * period
+        s = torch.addcmul(take(base), take(period), torch.arange(n, dtype=torch.float64, device=device))
+        pixel = rep if self.pixel is None else take(self.pixel)
+        return pixel, s.clamp_(0, 1), take(self.up.to(torch.uint8))
+
+    def lost_noise(self, noise_j: torch.Tensor) -> torch.Tensor:
+        """Each pixel's first noise event that falls in the reset after the previous
+        segment's last event (later ones were judged against a segment that is gone)."""
+        lost = self.blind_after.index_select(0, self.previous) > self.noise_s.double()
+        before = torch.cumsum(lost, 0) - lost.long()
+        first_of_pixel = torch.searchsorted(noise_j, noise_j)
+        return lost & (before == before.index_select(0, first_of_pixel))
+
+    def final_state(self, refractory: bool):
+        """Memorised values and releases after the step, from each pixel's last segment."""
+        take = (lambda x: x) if self.last is None else partial(torch.index_select, dim=0, index=self.last)
+        count = take(self.count)
+        if not refractory:  # at the last crossing's level
+            return torch.addcmul(take(self.ref), take(self.step), count.float()), None
+        # The input at the release after the last crossing; a release beyond the step
+        # is applied in the next one; without crossings, the segment's start value.
+        free = take(self.blind_after)
+        released = (count > 0) & (free <= 1)
+        ref = torch.where(released, torch.addcmul(take(self.a), take(self.k), free.clamp_max(1).float()),
+                          take(self.ref))
+        return ref, free
+
+
+def _segments(start, slope, ref, th_on, th_off, s_free, refractory, noise_j, noise_s) -> _Segments:
+    """Set up and solve the segments: each pixel's step, cut at its noise events."""
+    m = len(ref)
+    seg_start = s_free  # when each segment's search begins (a release), None = 0
+    seg_end = None  # when it ends (the next noise event), None = 1
+    a, k, r, t_on, t_off, pixel, last, previous = start, slope, ref, th_on, th_off, None, None, None
+    if noise_j is not None:
+        q = len(noise_j)
+        device = ref.device
+        # A pixel's first segment ends at its first noise event; segment of noise
+        # event i ends at the pixel's next one.
+        first = torch.ones(m, device=device).scatter_reduce_(0, noise_j, noise_s, reduce="amin")
+        same_next = torch.zeros(q, dtype=torch.bool, device=device)
+        same_next[:-1] = noise_j[1:] == noise_j[:-1]
+        after = torch.ones(q, device=device)
+        after[:-1] = torch.where(same_next[:-1], noise_s[1:], 1.0)
+        seg_end = torch.cat([first, after])
+        pixel = torch.cat([torch.arange(m, device=device), noise_j])
+        take = partial(torch.index_select, dim=0, index=noise_j)
+        a_n, k_n = take(start), take(slope)
+        release = noise_s.double() + refractory  # the noise event's reset
+        r_n = torch.addcmul(a_n, k_n, release.clamp_max(1).float())
+        a, k = torch.cat([start, a_n]), torch.cat([slope, k_n])
+        r = torch.cat([ref, r_n])
+        t_on, t_off = torch.cat([th_on, take(th_on)]), torch.cat([th_off, take(th_off)])
+        if s_free is not None:
+            seg_start = torch.cat([s_free, release])
+        # The segment before noise event i: the pixel's first, or that of event i - 1.
+        same_prev = torch.zeros(q, dtype=torch.bool, device=device)
+        same_prev[1:] = same_next[:-1]
+        noise_index = torch.arange(q, device=device)
+        previous = torch.where(same_prev, m + noise_index - 1, noise_j)
+        # A pixel's last segment: its last noise event's, or its first.
+        last = torch.arange(m, device=device)
+        last.scatter_reduce_(0, noise_j, m + noise_index, reduce="amax")
+
+    up = k > 0
+    step = torch.where(up, t_on, -t_off)
+    s_first = ((r + step - a) / k).masked_fill_(k == 0, math.inf)  # a still pixel never crosses
+    period = step / k
+    if s_free is None:
+        e_end = a + k if seg_end is None else torch.addcmul(a, k, seg_end)
+        count = torch.floor(e_end.sub_(r).div_(step)).clamp_min_(0)
+        blind_after = None
+    else:
+        period += refractory
+        s_first.masked_fill_(seg_start > 1, math.inf)  # blind all step: its memorised value is stale
+        stop = 1.0 if seg_end is None else seg_end
+        count = torch.floor((stop - s_first) / period).add_(1).clamp_min_(0)
+        count = torch.where(s_first <= stop, count, 0)
+        # blind until the reset after the segment's last event (or its start's)
+        last_event = torch.addcmul(s_first, period, count - 1).double()
+        blind_after = torch.where(count > 0, last_event + refractory, seg_start)
+    return _Segments(a=a, k=k, ref=r, up=up, step=step, s_first=s_first, period=period, count=count.long(),
+                     pixel=pixel, last=last, previous=previous, blind_after=blind_after, noise_s=noise_s)
 
 
 def emulate(frames: Iterable, config: EmulatorConfig, seed: int = 0, device: str = "cpu") -> Events:

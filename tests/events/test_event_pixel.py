@@ -273,3 +273,88 @@ def test_bad_frames_are_refused_with_a_clear_error(frame, t, fragment):
     emu.reset(np.ones((4, 5), np.float32), 0.0)
     with pytest.raises(OptisimError, match=fragment):
         emu.feed(frame, t)
+
+
+# ---------------------------------------------------------------------------------
+# The vectorised step against a one-pixel-at-a-time, one-event-at-a-time model
+
+
+def step_one_pixel(a, b, ref, th_on, th_off, free, tau, noise):
+    """The pixel model event by event: E(s) = a + (b - a) s; noise = [(s, is_on)]."""
+    k = b - a
+    events = []
+    if free > 1:
+        return events, ref, free
+    if free > 0:
+        ref = a + k * free
+    now = max(free, 0.0)
+    pending = sorted(noise)
+    while True:
+        pending = [n for n in pending if n[0] >= now]  # noise inside a reset is lost
+        if k > 0:
+            s_cross, polarity, level = (ref + th_on - a) / k, 1, ref + th_on
+        elif k < 0:
+            s_cross, polarity, level = (ref - th_off - a) / k, 0, ref - th_off
+        else:
+            s_cross, polarity, level = math.inf, 0, ref
+        s_noise = pending[0][0] if pending else math.inf
+        if min(s_cross, s_noise) > 1:
+            return events, ref, (free if tau > 0 else None)
+        if s_cross <= s_noise:
+            t, p, after = s_cross, polarity, level
+        else:
+            (t, on), p = pending.pop(0), None
+            p, after = int(on), a + k * t
+        events.append((t, p))
+        if tau == 0:
+            ref, now = after, t
+            continue
+        free = now = t + tau
+        if free > 1:
+            return events, ref, free
+        ref = a + k * free
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.07])
+def test_step_matches_the_event_by_event_model(tau):
+    from optisim.events.pixel import fire
+
+    rng = np.random.default_rng(11)
+    m = 400
+    th_on = rng.uniform(0.1, 0.3, m).astype(np.float32)
+    th_off = rng.uniform(0.1, 0.3, m).astype(np.float32)
+    a = rng.uniform(-3, 3, m).astype(np.float32)
+    b = (a + rng.uniform(-2.5, 2.5, m)).astype(np.float32)
+    b[:20] = a[:20]  # still pixels
+    ref = (a - rng.uniform(-0.99, 0.99, m) * np.where(rng.random(m) < 0.5, th_on, th_off)).astype(np.float32)
+    ref = np.clip(ref, a - 0.99 * th_on, a + 0.99 * th_off)  # within the band: a - ref in (-th_off, th_on)
+    free = np.where(rng.random(m) < 0.3, rng.uniform(0, 1.3, m), 0.0) if tau else None
+    n_noise = 300
+    noise_pixel = np.sort(rng.integers(0, m, n_noise))
+    noise_s = rng.uniform(0, 1, n_noise).astype(np.float32)
+    order = np.lexsort((noise_s, noise_pixel))
+    noise_pixel, noise_s = noise_pixel[order], noise_s[order]
+    noise_on = rng.random(n_noise) < 0.5
+
+    t = torch.from_numpy
+    j, s, p, new_ref, new_free = fire(t(a), t(b), t(ref.copy()), t(th_on), t(th_off),
+                                      None if free is None else t(free.copy()), tau,
+                                      (t(noise_pixel), t(noise_s), t(noise_on)))
+    j, s, p = j.numpy(), s.numpy(), p.numpy()
+    total = 0
+    for i in range(m):
+        noise = [(float(x), bool(o)) for x, o, q in zip(noise_s, noise_on, noise_pixel) if q == i]
+        want, want_ref, want_free = step_one_pixel(float(a[i]), float(b[i]), float(ref[i]), float(th_on[i]),
+                                                   float(th_off[i]), 0.0 if free is None else float(free[i]),
+                                                   tau, noise)
+        mine = j == i
+        got = sorted(zip(s[mine].tolist(), p[mine].tolist()))
+        assert len(got) == len(want), (i, got, want)
+        for (gs, gp), (ws, wp) in zip(got, want):
+            assert gp == wp and abs(gs - ws) < 2e-5, (i, got, want)
+        if tau == 0 or want_free <= 1:
+            assert abs(float(new_ref[i]) - want_ref) < 1e-4, (i, float(new_ref[i]), want_ref)
+        if tau:
+            assert abs(float(new_free[i]) - want_free) < 1e-5
+        total += len(want)
+    assert total > 1000
