@@ -42,8 +42,8 @@ def run_build(args: argparse.Namespace) -> int:
 
     recipe = load_recipe(args.recipe, args.sets)
     gpus = 1.0 if args.executor == "ray" and recipe.render.variant in ("cuda", "cuda_ad_mono") else 0.0
-    executor = make_executor(args.executor, args.workers, args.address, gpus)
-    meta = build_dataset(recipe, args.out, executor, resume=args.resume)
+    with make_executor(args.executor, args.workers, args.address, gpus) as executor:
+        meta = build_dataset(recipe, args.out, executor, resume=args.resume)
     print(f"wrote {meta['samples']} samples in {len(meta['shards'])} shards to {args.out}")
     return 0
 

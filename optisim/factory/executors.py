@@ -50,8 +50,9 @@ def _raise_failures(failures: dict[int, str], total: int) -> None:
 class LocalExecutor:
     """Tasks in this process (``workers=1``) or a pool of fresh worker processes.
 
-    Workers are started with the ``spawn`` method: Mitsuba and drjit hold threads and
-    device state that must not be forked.
+    Workers are started with the ``spawn`` method (Mitsuba and drjit hold threads and
+    device state that must not be forked) and kept for every ``run`` until the
+    executor is closed (use it as a context manager), so they import and compile once.
     """
 
     def __init__(self, workers: int = 1, retries: int = 2) -> None:
@@ -59,57 +60,78 @@ class LocalExecutor:
             raise OptisimError(f"--workers {workers}: must be at least 1")
         self.workers = workers
         self.retries = retries
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def _get_pool(self) -> cf.ProcessPoolExecutor:
+        if self._pool is None:
+            context = multiprocessing.get_context("spawn")
+            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
+        return self._pool
 
     def run(self, fn: Callable, tasks: Sequence[tuple], on_done: OnDone = None) -> list:
+        if self.workers == 1:
+            return self._run_inline(fn, tasks, on_done)
         results: list[Any] = [None] * len(tasks)
         failures: dict[int, str] = {}
-        if self.workers == 1:
-            for i, args in enumerate(tasks):
-                for attempt in range(self.retries + 1):
-                    try:
-                        results[i] = fn(*args)
-                        break
-                    except OptisimError:
-                        raise
-                    except Exception as err:  # a task's crash: retried, then reported
-                        if attempt == self.retries:
-                            failures[i] = _describe(err)
-                if i not in failures and on_done is not None:
-                    on_done(i, results[i])
-            _raise_failures(failures, len(tasks))
-            return results
         attempts = dict.fromkeys(range(len(tasks)), 0)
-        context = multiprocessing.get_context("spawn")
         pending = list(range(len(tasks)))
         while pending:
-            with cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker) as pool:
-                futures = {pool.submit(fn, *tasks[i]): i for i in pending}
-                pending = []
-                broken = False
-                while futures:
-                    done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-                    for future in done:
-                        i = futures.pop(future)
-                        try:
-                            results[i] = future.result()
-                        except OptisimError:
-                            pool.shutdown(cancel_futures=True)
-                            raise
-                        except Exception as err:
-                            attempts[i] += 1
-                            if attempts[i] > self.retries:
-                                failures[i] = _describe(err)
-                            elif isinstance(err, cf.process.BrokenProcessPool):
-                                pending.append(i)
-                                broken = True
-                            else:
-                                futures[pool.submit(fn, *tasks[i])] = i
-                            continue
-                        if on_done is not None:
-                            on_done(i, results[i])
-                    if broken:  # a worker died (killed, out of memory): restart the pool
-                        pending.extend(futures.values())
-                        futures = {}
+            pool = self._get_pool()
+            futures = {pool.submit(fn, *tasks[i]): i for i in pending}
+            pending = []
+            while futures:
+                done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+                for future in done:
+                    i = futures.pop(future)
+                    try:
+                        results[i] = future.result()
+                    except OptisimError:
+                        self.close()
+                        raise
+                    except Exception as err:  # a task's crash: retried, then reported
+                        attempts[i] += 1
+                        if attempts[i] > self.retries:
+                            failures[i] = _describe(err)
+                        elif isinstance(err, cf.process.BrokenProcessPool):
+                            pending.append(i)
+                        else:
+                            futures[pool.submit(fn, *tasks[i])] = i
+                        continue
+                    if on_done is not None:
+                        on_done(i, results[i])
+                if pending:  # a worker died (killed, out of memory): a new pool for the rest
+                    pending.extend(futures.values())
+                    futures = {}
+                    self._pool = None
+        _raise_failures(failures, len(tasks))
+        return results
+
+    def _run_inline(self, fn: Callable, tasks: Sequence[tuple], on_done: OnDone) -> list:
+        results: list[Any] = [None] * len(tasks)
+        failures: dict[int, str] = {}
+        for i, args in enumerate(tasks):
+            for attempt in range(self.retries + 1):
+                try:
+                    results[i] = fn(*args)
+                    break
+                except OptisimError:
+                    raise
+                except Exception as err:  # a task's crash: retried, then reported
+                    if attempt == self.retries:
+                        failures[i] = _describe(err)
+            if i not in failures and on_done is not None:
+                on_done(i, results[i])
         _raise_failures(failures, len(tasks))
         return results
 
@@ -137,6 +159,12 @@ class RayExecutor:
         self.workers = workers
         self.gpus_per_task = gpus_per_task
         self.retries = retries
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
 
     def _connect(self) -> None:
         import ray

@@ -161,7 +161,7 @@ class LocalRays:
         d = np.stack([np.array(c, dtype=np.float64) for c in (self.directions.x, self.directions.y,
                                                                  self.directions.z)], axis=1)
         m = np.asarray(pose, dtype=np.float64)
-        points = m[:3, 3] + (d * t[:, None]) @ m[:3, :3].T
+        points = m[:3, 3] + (d * np.where(hit, t, 0.0)[:, None]) @ m[:3, :3].T
         points[~hit] = np.nan
         return points
 

@@ -1,0 +1,247 @@
+"""Dataset builds: the same bytes on any executor, resumable after a kill, verified."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO, assert_one_line_error
+from optisim.factory.build import build_dataset, verify_dataset
+from optisim.factory.executors import LocalExecutor, RayExecutor, TaskFailed
+from optisim.factory.recipe import load_recipe
+
+TINY = ["samples=6", "shard_size=2", "bank.depth_count=3", "bank.sharp_spp=4", "bank.psf_spp=16"]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A bank cache of this module's own (the bank itself is rendered here too)."""
+    path = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("OPTISIM_CACHE")
+    os.environ["OPTISIM_CACHE"] = str(path)
+    yield path
+    if old is None:
+        del os.environ["OPTISIM_CACHE"]
+    else:
+        os.environ["OPTISIM_CACHE"] = old
+
+
+def build(recipe, out, executor, **kw):
+    with executor:
+        return build_dataset(recipe, out, executor, progress=False, log=lambda s: None, **kw)
+
+
+def shard_hashes(manifest):
+    return {s["file"]: s["sha256"] for s in manifest["shards"]}
+
+
+@pytest.fixture(scope="module")
+def reference(cache, tmp_path_factory):
+    """The tiny recipe built in this process, one worker: the bytes to match."""
+    recipe = load_recipe("quick", TINY)
+    out = tmp_path_factory.mktemp("one") / "ds"
+    return recipe, out, build(recipe, out, LocalExecutor(1))
+
+
+def test_manifest_lists_every_shard(reference):
+    recipe, out, manifest = reference
+    assert manifest["complete"] and manifest["samples"] == 6 and manifest["kind"] == "composed"
+    assert [s["file"] for s in manifest["shards"]] == ["shard-00000.h5", "shard-00001.h5", "shard-00002.h5"]
+    assert manifest["recipe"]["aperture"] == "w" and len(manifest["recipe_hash"]) == 64
+    assert json.loads((out / "manifest.json").read_text()) == manifest
+    assert verify_dataset(out) == []
+
+
+@pytest.mark.slow
+def test_two_workers_and_ray_write_the_same_bytes(reference, tmp_path, monkeypatch):
+    recipe, _, manifest = reference
+    # a fresh bank cache too, so the bank is rendered by the pool's workers
+    monkeypatch.setenv("OPTISIM_CACHE", str(tmp_path / "cache2"))
+    two = build(recipe, tmp_path / "two", LocalExecutor(2))
+    assert shard_hashes(two) == shard_hashes(manifest)
+    assert two["bank"] == manifest["bank"]
+    pytest.importorskip("ray", reason="Ray is the optional extra .[ray]")
+    import ray
+
+    monkeypatch.setenv("OPTISIM_CACHE", str(tmp_path / "cache3"))
+    try:
+        on_ray = build(recipe, tmp_path / "ray", RayExecutor(workers=2))
+    finally:
+        ray.shutdown()
+    assert shard_hashes(on_ray) == shard_hashes(manifest)
+
+
+def test_a_second_build_renders_no_bank(reference, tmp_path, monkeypatch):
+    recipe, _, manifest = reference
+    calls = []
+    import optisim.factory.bank as bank
+
+    monkeypatch.setattr(bank, "render_entry", lambda *a: calls.append(a))
+    again = build(load_recipe("quick", TINY + ["seed=5"]), tmp_path / "again", LocalExecutor(1))
+    assert calls == [] and again["bank"] == manifest["bank"]  # another seed, the same optics
+
+
+@pytest.mark.slow
+def test_killed_build_resumes_to_the_same_manifest(reference, tmp_path):
+    recipe, _, _ = reference
+    sets = TINY + ["samples=40"]
+    uninterrupted = build(load_recipe("quick", sets), tmp_path / "whole", LocalExecutor(1))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "optisim.cli", "dataset", "build", "quick", "--out", str(out)]
+    for s in sets:
+        cmd += ["--set", s]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "TQDM_DISABLE": "1"})
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "shard-00001.h5").exists():
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = json.loads((out / "manifest.json").read_text())
+    assert not partial["complete"], "the build finished before it could be killed"
+    # whatever the moment of the kill, no file a reader would take for a shard is partial
+    for shard in out.glob("shard-*.h5"):
+        entry = next((s for s in partial["shards"] if s["file"] == shard.name), None)
+        assert entry is None or entry["sha256"] == uninterrupted_hash(uninterrupted, shard.name)
+    resumed = build(load_recipe("quick", sets), out, LocalExecutor(1), resume=True)
+    assert resumed == uninterrupted
+    assert not list(out.glob(".*"))
+
+
+def uninterrupted_hash(manifest, name):
+    return shard_hashes(manifest)[name]
+
+
+def test_resume_refuses_another_recipe(reference, tmp_path):
+    recipe, out, _ = reference
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    from optisim.errors import OptisimError
+
+    with pytest.raises(OptisimError, match="another recipe"):
+        build(load_recipe("quick", TINY + ["seed=9"]), copy, LocalExecutor(1), resume=True)
+    with pytest.raises(OptisimError, match="--resume"):
+        build(recipe, copy, LocalExecutor(1))
+
+
+def test_resume_rebuilds_a_corrupted_shard(reference, tmp_path):
+    recipe, out, manifest = reference
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    shard = copy / "shard-00001.h5"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    assert verify_dataset(copy) == ["shard-00001.h5: checksum mismatch (corrupted or modified)"]
+    assert build(recipe, copy, LocalExecutor(1), resume=True) == manifest
+    assert verify_dataset(copy) == []
+
+
+def test_verify_cli_catches_a_corrupted_byte(reference, tmp_path, cli):
+    _, out, _ = reference
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    shard = copy / "shard-00002.h5"
+    data = bytearray(shard.read_bytes())
+    data[-100] ^= 0x01
+    shard.write_bytes(bytes(data))
+    result = cli("dataset", "verify", copy)
+    assert result.code == 1 and "shard-00002.h5: checksum mismatch" in result.out
+    assert cli("dataset", "verify", out).code == 0
+
+
+def test_show_draws_samples(reference, tmp_path, cli):
+    _, out, _ = reference
+    result = cli("dataset", "show", out, "--out", tmp_path / "grid.png", "--count", "3")
+    assert result.code == 0
+    from PIL import Image
+
+    image = Image.open(tmp_path / "grid.png")
+    assert image.size[0] > 300 and image.size[1] > 300
+    assert len(np.unique(np.asarray(image.convert("L")))) > 10  # not blank
+
+
+@pytest.mark.parametrize("sets, fragment", [
+    (["colour=1"], "colour"),
+    (["samples=0"], "samples"),
+    (["aperture=hexagon"], "hexagon"),
+    (["camera.lens.focus_distance=0.001"], "focus_distance"),
+    (["layout.depth_max=9"], "layout.depth_max"),
+    (["bank.phases=two"], "bank.phases"),
+])
+def test_bad_recipes_fail_with_one_line_and_write_nothing(cli, tmp_path, sets, fragment):
+    out = tmp_path / "ds"
+    args = ["dataset", "build", "quick", "--out", out]
+    for s in sets:
+        args += ["--set", s]
+    assert_one_line_error(cli(*args), fragment)
+    assert not out.exists()
+
+
+def test_missing_recipe_is_one_line(cli, tmp_path):
+    assert_one_line_error(cli("dataset", "build", tmp_path / "nope.toml", "--out", tmp_path / "ds"), "nope.toml")
+
+
+def crash(x):
+    raise RuntimeError(f"boom {x}")
+
+
+def test_failures_are_retried_then_reported():
+    executor = LocalExecutor(1, retries=2)
+    attempts = []
+
+    def flaky(x):
+        attempts.append(x)
+        if len(attempts) < 3:
+            raise RuntimeError("transient")
+        return x * 2
+
+    assert executor.run(flaky, [(21,)]) == [42]
+    assert len(attempts) == 3
+    with pytest.raises(TaskFailed, match="boom 1"):
+        executor.run(crash, [(1,)])
+
+
+@pytest.mark.slow
+def test_pool_reports_a_crashing_task_after_the_others_finish():
+    done = []
+    with LocalExecutor(2, retries=1) as executor:
+        with pytest.raises(TaskFailed, match="1 of 3 tasks failed"):
+            executor.run(_maybe_crash, [(0,), (1,), (2,)], lambda i, r: done.append(r))
+    assert sorted(done) == [0, 2]
+
+
+def _maybe_crash(x):
+    if x == 1:
+        raise RuntimeError("worker crash")
+    return x
+
+
+@pytest.mark.slow
+def test_peak_memory_does_not_grow_with_the_number_of_shards(reference, tmp_path):
+    """The same per-shard work, 4 shards or 24: the build's peak resident memory agrees."""
+    code = (
+        "import resource, sys\n"
+        "from optisim.factory.build import build_dataset\n"
+        "from optisim.factory.executors import LocalExecutor\n"
+        "from optisim.factory.recipe import load_recipe\n"
+        "r = load_recipe('quick', sys.argv[2:])\n"
+        "build_dataset(r, sys.argv[1], LocalExecutor(1), progress=False, log=lambda s: None)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    peaks = {}
+    for shards in (4, 24):
+        out = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"ds{shards}"), *TINY,
+                              f"samples={2 * shards}"], capture_output=True, text=True, check=True, cwd=REPO,
+                             env={**os.environ})
+        peaks[shards] = int(out.stdout.split()[-1])  # kilobytes
+    assert peaks[24] - peaks[4] < 30_000, peaks  # < 30 MB more for 6x the shards

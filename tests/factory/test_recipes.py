@@ -1,0 +1,57 @@
+"""The recipe library: every recipe loads, and every field is documented."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from optisim.factory.recipe import BankConfig, Recipe, load_recipe
+
+RECIPES = ["planar_wall", "clutter_eval", "box_obstacle_eval", "quick"]
+
+
+@pytest.mark.parametrize("name", RECIPES)
+def test_builtin_recipes_load(name):
+    recipe = load_recipe(name)
+    assert recipe.name == name
+    assert recipe.aperture == "w" and recipe.camera.lens.focus_distance == 0.5
+    assert recipe.sequence.window == 0.05
+
+
+def test_box_benchmark_sweeps_half_a_metre_to_two_and_a_half():
+    recipe = load_recipe("box_obstacle_eval")
+    assert recipe.kind == "rendered"
+    assert recipe.scenes.distances[0] == 0.5 and recipe.scenes.distances[-1] == 2.5
+    assert recipe.samples % len(recipe.scenes.distances) == 0
+
+
+def test_bank_depths_are_even_in_inverse_depth():
+    depths = BankConfig(depth_min=0.5, depth_max=3.0, depth_count=6).depths
+    assert depths[0] == pytest.approx(0.5) and depths[-1] == pytest.approx(3.0)
+    assert np.allclose(np.diff(1 / depths), np.diff(1 / depths)[0])
+
+
+def test_overrides_reach_nested_fields():
+    recipe = load_recipe("quick", ["camera.lens.focus_distance=0.75", "bank.phases=2", "events.preset=clean"])
+    assert recipe.camera.lens.focus_distance == 0.75 and recipe.bank.phases == 2
+    assert recipe.events.threshold_sigma == 0.0
+
+
+def all_fields(cls, seen=None):
+    seen = set() if seen is None else seen
+    for f in dataclasses.fields(cls):
+        if f.init:
+            seen.add(f.name)
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and type(default) not in seen:
+            all_fields(type(default), seen)
+    return seen
+
+
+def test_every_recipe_field_is_documented_in_the_readme():
+    readme = (REPO / "dataset" / "README.md").read_text()
+    missing = [name for name in sorted(all_fields(Recipe)) if f"`{name}`" not in readme]
+    assert not missing, f"dataset/README.md does not document: {missing}"
