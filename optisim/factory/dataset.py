@@ -64,9 +64,11 @@ class AugmentConfig:
     """Range of a log-uniform factor multiplying every count of a frame: the event rate
     follows speed x accumulation time (Remark 2), which varies between captures.
     ``[1.0, 1.0]`` turns it off."""
-    poisson: bool = True
+    poisson: bool = False
     """Resample each (scaled) count as a Poisson variate: the shot noise of event
-    generation, so the network does not rely on exact counts."""
+    generation. Only for frames of whole counts: frames averaged or resampled to
+    fractional counts (as composed samples are) would become integers in training
+    but not in use."""
     background_rate: float = 0.001
     """Mean number of noise events added per pixel (Poisson): leak and shot-noise
     events that fire with no dot edge. 0 turns it off."""

@@ -113,6 +113,9 @@ class TrainConfig:
     """Samples per optimiser step."""
     amp: bool = True
     """Mixed precision (bfloat16 autocast) on CUDA; ignored on the CPU, which trains in float32."""
+    bn_batches: int = 50
+    """Training batches over which batch-norm statistics are re-estimated with the final
+    weights after every epoch (0 keeps the running averages, which trail the weights)."""
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     """The network."""
     data: DataConfig = dataclasses.field(default_factory=DataConfig)
@@ -123,6 +126,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         require(self.epochs >= 1, "epochs", f"must be at least 1, got {self.epochs}")
         require(self.batch_size >= 1, "batch_size", f"must be at least 1, got {self.batch_size}")
+        require(self.bn_batches >= 0, "bn_batches", f"must be 0 or more, got {self.bn_batches}")
 
     @property
     def hash(self) -> str:

@@ -125,6 +125,32 @@ def _run_epoch(model, loader, optimizer, *, device, amp: bool, step: int, total_
 
 
 @torch.no_grad()
+def recompute_batch_norm(model: DepthNet, loader: DataLoader, device: torch.device, amp: bool, batches: int) -> None:
+    """Re-estimate every batch norm's statistics as a plain average over ``batches`` batches.
+
+    The running averages kept during training trail the weights by some ten steps; while
+    the learning rate is high those statistics belong to an older network, and the model
+    in eval mode swings from epoch to epoch. Averaging afresh with the final weights
+    ("precise batch norm") removes that.
+    """
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms or batches <= 0:
+        return
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    model.train()
+    for k, batch in enumerate(loader):
+        if k == batches:
+            break
+        with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=amp):
+            model(batch["event_frame"].to(device))
+    for m, momentum in zip(norms, momenta):
+        m.momentum = momentum
+
+
+@torch.no_grad()
 def validation_l1(model: DepthNet, loader: DataLoader, device: torch.device, amp: bool) -> float:
     """Pixel-weighted mean L1 (metres) of the model over a loader, in eval mode."""
     model.eval()
@@ -234,6 +260,8 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
         train_l1, step, lr = _run_epoch(model, loader, optimizer, device=dev, amp=amp, step=step,
                                         total_steps=total_steps, config=config,
                                         desc=f"epoch {epoch + 1}/{config.epochs}", progress=progress)
+        recompute_batch_norm(model, _loader(train_set, config, _order(config.seed, epoch, len(train_set))), dev, amp,
+                             config.bn_batches)
         val_l1 = validation_l1(model, val_loader, dev, amp) if val_loader is not None else None
         rows.append({"epoch": epoch + 1, "steps": step, "lr": f"{lr:.6g}", "train_l1_m": f"{train_l1:.6f}",
                      "val_l1_m": "" if val_l1 is None else f"{val_l1:.6f}",

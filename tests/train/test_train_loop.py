@@ -167,3 +167,25 @@ def test_worker_processes_do_not_change_the_result(data, tmp_path):
             for n in (0, 2)]
     a, b = (load_file(run / "checkpoint.safetensors") for run in runs)
     assert all((a[k] == b[k]).all() for k in a if k.startswith("model."))
+
+
+def test_batch_norm_statistics_are_re_estimated_with_the_final_weights():
+    import torch
+
+    from optisim.train.config import ModelConfig
+    from optisim.train.loop import recompute_batch_norm
+    from optisim.train.model import DepthNet
+
+    torch.manual_seed(0)
+    net = DepthNet(ModelConfig(widths=(4, 8)))
+    first = net.stem[1]  # the first batch norm
+    seen = []
+    first.register_forward_hook(lambda m, inputs, out: seen.append(inputs[0].detach()))
+    batches = [{"event_frame": torch.poisson(torch.full((2, 1, 16, 24), 0.5 * k + 0.5))} for k in range(3)]
+    recompute_batch_norm(net, batches, torch.device("cpu"), amp=False, batches=2)  # the first two only
+    assert len(seen) == 2
+    expected_mean = torch.stack([x.mean(dim=(0, 2, 3)) for x in seen]).mean(0)
+    expected_var = torch.stack([x.var(dim=(0, 2, 3), unbiased=True) for x in seen]).mean(0)
+    torch.testing.assert_close(first.running_mean, expected_mean)
+    torch.testing.assert_close(first.running_var, expected_var)
+    assert first.momentum == 0.1  # the training momentum is back
