@@ -16,7 +16,12 @@ frames in the same run when ``--v2e-python`` names a Python that can import its
 are used (thresholds 0.2, no noise, no low-pass, no refractory period), and the
 frames are scaled by 255 to its 8-bit intensity convention.
 
-    .venv/bin/python benchmarks/events.py [--frames 200] [--threads 2] [--v2e-python PATH]
+    .venv/bin/python benchmarks/events.py [--frames 100] [--threads 1 2] [--v2e-python PATH]
+
+OpenMP threads are set to sleep rather than spin while waiting
+(``OMP_WAIT_POLICY=PASSIVE`` unless set): on a machine shared with other work, a
+spinning thread that loses its core stalls every parallel step, and two-thread
+figures then measure the neighbours, not the code.
 """
 
 from __future__ import annotations
@@ -30,7 +35,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch is imported (see above)
+
+import numpy as np  # noqa: E402
 
 SIZES = {"346x260": (260, 346, 8.0), "1280x720": (720, 1280, 30.0)}
 SPEED = 0.5  # pixels per frame
@@ -139,8 +146,9 @@ def main() -> int:
     import torch
 
     cuda = torch.cuda.is_available()
-    print(f"torch {torch.__version__}, CUDA {'yes' if cuda else 'no'}; {args.frames} frames per sequence, "
-          f"dots sliding {SPEED} px/frame; best of {args.repeats} runs (v2e: 1 run)")
+    print(f"torch {torch.__version__}, CUDA {'yes' if cuda else 'no'}, OMP_WAIT_POLICY="
+          f"{os.environ['OMP_WAIT_POLICY']}; {args.frames} frames per sequence, dots sliding {SPEED} px/frame; "
+          f"best of {args.repeats} runs (v2e: 1 run)")
     print(f"{'size':>9} {'scene':>6} {'emulator':>16} {'device':>9} {'frames/s':>9} {'Mev/s':>7} {'ev/frame':>9}")
 
     def row(size, scene, name, device, seconds, count):

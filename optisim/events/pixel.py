@@ -25,6 +25,7 @@ Memory does not grow with the sequence: the state is a few (H*W,) tensors.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable
 from functools import partial
@@ -331,10 +332,11 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
             noise = noise_j[alive], noise_s[alive], noise_on[alive]
         if not len(noise[0]):
             noise = None
-    if noise is None:
-        return _solve(start, slope, ref, th_on, th_off, s_free, refractory)
+    if noise is None or s_free is None:
+        return _solve(start, slope, ref, th_on, th_off, s_free, refractory, noise)
 
-    # Pixels with noise events are solved apart: theirs may take several passes.
+    # With a refractory period, pixels with noise events are solved apart: theirs
+    # may take several passes.
     noise_j, noise_s, noise_on = noise
     noisy = torch.unique_consecutive(noise_j)
     quiet_mask = torch.ones(len(ref), dtype=torch.bool, device=ref.device)
@@ -384,11 +386,37 @@ def _no_events(device: torch.device):
     return empty.long(), empty, empty.to(torch.uint8)
 
 
+@dataclasses.dataclass
 class _Segments:
-    """Crossings of a set of segments (one per pixel, plus one per noise event)."""
+    """Solved segments (one per pixel, then one per noise event), (S,) tensors."""
 
-    def __init__(self, **fields) -> None:
-        self.__dict__.update(fields)
+    a: torch.Tensor
+    """Pixel output at the step's start, E(0)."""
+    k: torch.Tensor
+    """Its change over the step: E(s) = a + k s."""
+    ref: torch.Tensor
+    """Memorised value at the segment's start."""
+    up: torch.Tensor
+    """Whether the pixel's output rises (its crossings are ON)."""
+    step: torch.Tensor
+    """Change in memorised value per crossing: +ON or -OFF threshold."""
+    s_first: torch.Tensor
+    """Time of the segment's first crossing (inf: none)."""
+    period: torch.Tensor
+    """Time between its crossings (plus the refractory period)."""
+    count: torch.Tensor
+    """Its number of crossings (int64)."""
+    pixel: torch.Tensor | None
+    """Each segment's pixel (None: segment i is pixel i)."""
+    last: torch.Tensor | None
+    """Each pixel's last segment (None: its only one)."""
+    previous: torch.Tensor | None
+    """The segment before each noise event's."""
+    blind_after: torch.Tensor | None
+    """Release of the reset after the segment's last event (float64), with a
+    refractory period."""
+    noise_s: torch.Tensor | None
+    """Time of each noise event."""
 
     def crossings(self):
         """(segment's pixel, s as float64, polarity) of every threshold crossing."""

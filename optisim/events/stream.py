@@ -60,11 +60,13 @@ class Events:
         return Events(*(np.concatenate([getattr(e, f) for e in parts]) for f in ("x", "y", "t", "p")))
 
     def between(self, t_start_us: int, t_end_us: int) -> Events:
-        """The events with ``t_start_us <= t < t_end_us`` (a view, no copy)."""
+        """The events with ``t_start_us <= t < t_end_us`` (a view, no copy).
+
+        Example:
+            >>> ev = Events(np.zeros(4, np.uint16), np.zeros(4, np.uint16),
+            ...             np.array([10, 20, 20, 30], np.int64), np.ones(4, np.uint8))
+            >>> ev.between(20, 30).t.tolist(), len(Events.concatenate([ev, ev.between(30, 31)]))
+            ([20, 20], 5)
+        """
         lo, hi = np.searchsorted(self.t, [t_start_us, t_end_us], side="left")
         return Events(self.x[lo:hi], self.y[lo:hi], self.t[lo:hi], self.p[lo:hi])
-
-    @property
-    def duration_us(self) -> int:
-        """Time from the first to the last event, microseconds (0 when empty)."""
-        return int(self.t[-1] - self.t[0]) if len(self) else 0
