@@ -159,15 +159,21 @@ class EventEmulator:
     # -----------------------------------------------------------------------------
     # Streaming interface
 
-    def reset(self, first_frame, t0: float) -> None:
+    def reset(self, first_frame, t0: float, seed: int | None = None) -> None:
         """Start a sequence: every pixel memorises the log intensity of ``first_frame``.
 
+        The sensor (thresholds, leak rates) stays; one emulator serves many sequences.
         With leak on, each pixel starts a random fraction of its leak period in, as a
         sensor that has been running does, so leak events are not synchronised.
-        The noise generator restarts from the seed, so a reset replays identically.
+
+        Args:
+            first_frame: (H, W) linear intensity at ``t0``.
+            t0: its time, seconds.
+            seed: seeds this sequence's noise and leak phases; None replays the
+                emulator's own, so a reset with the same frames gives the same events.
         """
         frame = self._as_tensor(first_frame, t0)
-        self._noise = _generator(self._noise_seed)
+        self._noise = _generator(self._noise_seed if seed is None else np.random.SeedSequence(seed).spawn(3)[2])
         self._level = log_intensity(frame, self.config)
         self._ref = self._level.clone()
         if self._leak is not None:

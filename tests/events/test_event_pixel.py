@@ -235,8 +235,8 @@ def test_reset_replays_and_state_does_not_grow():
     frames = moving_blobs(16, 20, 30)
     emu = EventEmulator(EmulatorConfig.preset("noisy"), 16, 20, seed=1)
 
-    def run() -> Events:
-        emu.reset(frames[0], 0.0)
+    def run(seed=None) -> Events:
+        emu.reset(frames[0], 0.0, seed=seed)
         return Events.concatenate([emu.feed(f, i * 1e-3) for i, f in enumerate(frames[1:], 1)])
 
     def state_size() -> int:
@@ -244,9 +244,14 @@ def test_reset_replays_and_state_does_not_grow():
 
     emu.reset(frames[0], 0.0)
     size = state_size()
+    thresholds = emu.threshold_on.clone()
     first, second = run(), run()
     assert np.array_equal(first.t, second.t) and np.array_equal(first.x, second.x)
     assert state_size() == size
+    # another sequence seed: other noise on the same sensor
+    third = run(seed=99)
+    assert torch.equal(emu.threshold_on, thresholds)
+    assert len(third) != len(first) or not np.array_equal(third.t, first.t)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device: CPU/CUDA agreement not checked")
