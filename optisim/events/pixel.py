@@ -427,20 +427,17 @@ class _Segments:
     def crossings(self):
         """(segment's pixel, s as float64, polarity) of every threshold crossing."""
         count = self.count
-        fired = _nonzero(count > 0)
-        device = count.device
-        if not len(fired):
-            return _no_events(device)
-        c = count.index_select(0, fired)
-        n = int(c.sum())
-        rep = torch.repeat_interleave(fired, c, output_size=n)
+        n = int(count.sum())
+        if n == 0:
+            return _no_events(count.device)
+        rep = torch.repeat_interleave(count, output_size=n)  # each crossing's segment
         take = partial(torch.index_select, dim=0, index=rep)
-        # The n-th crossing of a segment, counted over all segments' crossings from the
-        # segment's first (at ``first``): s = s_first + period (n - first).
+        # Crossing i (over all segments) is number i - first of its segment, whose
+        # crossings start at i = first: s = s_first + period (i - first).
         first = (torch.cumsum(count, 0) - count).double()
         period = self.period.double()
         base = self.s_first.double() - first * period
-        s = torch.addcmul(take(base), take(period), torch.arange(n, dtype=torch.float64, device=device))
+        s = torch.addcmul(take(base), take(period), torch.arange(n, dtype=torch.float64, device=count.device))
         pixel = rep if self.pixel is None else take(self.pixel)
         return pixel, s.clamp_(0, 1), take(self.up.to(torch.uint8))
 
