@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import safetensors.torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save_file
 
 from ..config import from_dict, to_dict
 from ..errors import OptisimError
@@ -69,8 +69,8 @@ def save_checkpoint(path: Path, model: DepthNet, optimizer: torch.optim.Optimize
         "model_config": json.dumps(to_dict(model.config)),
         "optimizer_groups": json.dumps(opt["param_groups"]),
     }
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata=metadata)
+    with atomic_path(path) as tmp:  # bytes, so the file gets the usual permissions (umask)
+        tmp.write_bytes(safetensors.torch.save(tensors, metadata=metadata))
 
 
 def _open(path: Path) -> tuple[dict[str, str], dict[str, torch.Tensor]]:
