@@ -108,6 +108,9 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
         found = manifest.get("format") if isinstance(manifest, dict) else type(manifest).__name__
         raise OptisimError(f"{path}: not an optisim dataset manifest (format {found!r}, expected {MANIFEST_FORMAT!r})")
     shards = manifest.get("shards")
+    if manifest.get("complete") is False:  # a build still running, or stopped part-way
+        raise OptisimError(f"{root}: the build is incomplete ({len(shards or [])} shards so far); finish it with "
+                           "'optisim dataset build RECIPE --out DIR --resume'")
     if not isinstance(shards, list) or not shards:
         raise OptisimError(f"{path}: lists no shards")
     for i, entry in enumerate(shards):
