@@ -29,9 +29,9 @@ class ModelConfig:
     convs_per_level: int = 2
     """3x3 convolutions (each with batch norm and ReLU) in every encoder and decoder block."""
     stem_stride: Literal[1, 2] = 1
-    """2 runs the first level at half resolution (a strided first convolution, the depth
-    map upsampled at the end): about half the compute at full resolution, where dots are
-    8-60 px wide and lose little; 1 keeps every pixel."""
+    """2 runs the whole U-Net at half resolution (a strided first convolution, the depth
+    map upsampled bilinearly at the end): a quarter of the compute, for full-resolution
+    frames whose dots are 8-60 px wide and lose little; 1 keeps every pixel."""
     min_depth: float = 0.3
     """Smallest depth the network can output, metres (the output is a sigmoid scaled to
     [min_depth, max_depth], never an unbounded regression)."""
