@@ -9,6 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 from safetensors.torch import load_file
 
 from optisim.config import to_dict
@@ -18,8 +19,9 @@ from optisim.factory.shard import read_shard
 from optisim.io import sha256_file
 from optisim.train import loop
 from optisim.train.checkpoint import load_trained_model
-from optisim.train.config import OptimConfig, load_train_config
-from optisim.train.loop import learning_rate, train_model
+from optisim.train.config import ModelConfig, OptimConfig, load_train_config
+from optisim.train.loop import learning_rate, recompute_batch_norm, train_model
+from optisim.train.model import DepthNet
 from conftest import REPO, assert_one_line_error
 from train_synthetic import one_thread, tiny_config, write_synthetic_dataset  # noqa: F401
 
@@ -140,6 +142,8 @@ def test_bad_inputs_are_one_line_errors(data, tmp_path, cli):
     assert_one_line_error(cli("train", quick, "--data", data, *out, "--set", "data.crop=[500,500]"), "does not fit")
     assert_one_line_error(cli("eval", tmp_path / "norun", "--data", data, "--out", tmp_path / "e"),
                           "no such run directory")
+    if not torch.cuda.is_available():  # on this machine, asking for CUDA is a user mistake
+        assert_one_line_error(cli("train", quick, "--data", data, *out, "--device", "cuda"), "no CUDA device")
     assert not (tmp_path / "run" / "checkpoint.safetensors").exists()
 
 
@@ -170,12 +174,6 @@ def test_worker_processes_do_not_change_the_result(data, tmp_path):
 
 
 def test_batch_norm_statistics_are_re_estimated_with_the_final_weights():
-    import torch
-
-    from optisim.train.config import ModelConfig
-    from optisim.train.loop import recompute_batch_norm
-    from optisim.train.model import DepthNet
-
     torch.manual_seed(0)
     net = DepthNet(ModelConfig(widths=(4, 8)))
     first = net.stem[1]  # the first batch norm
