@@ -304,9 +304,3 @@ class EventDepthDataset(Dataset):
                 for s, row in rows:
                     if s == shard:
                         yield f["depth"][row], f["valid"][row].astype(bool)
-
-    def close(self) -> None:
-        """Close the files this process opened."""
-        for f in self._files.values():
-            f.close()
-        self._files = {}
