@@ -2,8 +2,9 @@
 
 :func:`evaluate` runs the network on whole frames and reports, over valid pixels, the
 metrics of :mod:`optisim.train.metrics` overall, per 0.25 m bin of ground-truth depth,
-and per benchmark object distance when the samples have one, each beside the L1 of the
-mean-depth baseline (predicting the training set's mean valid depth everywhere).
+and per benchmark object distance when the samples have one (over all valid pixels of
+those samples: in the box benchmark, the box before a blank background), each beside the
+L1 of the mean-depth baseline (predicting the training set's mean valid depth everywhere).
 """
 
 from __future__ import annotations
