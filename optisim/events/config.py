@@ -16,21 +16,21 @@ Presets (every value overridable):
     - thresholds 0.2 ON/OFF, the default of v2e (Delbruck, Hu & He, CVPRW 2021) and
       above the ~10 % floor of commercial sensors (Graca et al., SciDVS, 2024);
     - mismatch sigma 0.03, v2e's default; Lichtsteiner, Posch & Delbruck (JSSC 2008)
-      measured 2.1 % on the 40 um DVS128 pixel, and smaller pixels such as the
-      4.86 um stacked pixel of Finateu et al. (ISSCC 2020, the IMX636/Prophesee Gen4
-      class) do not match better;
+      measured 2.1 % on the 40 um DVS128 pixel, and we assume the 4.86 um stacked
+      pixel of Finateu et al. (ISSCC 2020, the IMX636 / Prophesee Gen4 class, the
+      sensor of this camera) matches no better (a choice, not a measurement);
     - photoreceptor bandwidth 3 kHz when bright (Lichtsteiner et al. 2008: 3 kHz at
       1 klux), proportional to photocurrent plus dark current below
       ``cutoff_intensity``, so the unlit background responds at ~30 Hz;
-    - refractory period 0.1 ms (a choice: v2e's default is 0.5 ms; a fast stacked
-      sensor is set shorter so a dot's edge is not reduced to a few events);
+    - refractory period 0.1 ms (a choice: v2e's default is 0.5 ms; we set a fast
+      stacked sensor shorter so that a dot's edge is not reduced to a few events);
     - leak events 0.1 Hz per pixel with 10 % pixel-to-pixel jitter (v2e's "noisy"
-      setting; the reset-switch leakage of Nozaki & Delbruck, IEEE TED 2017, at room
-      temperature);
-    - shot noise 1 Hz per pixel in darkness, falling with intensity (the
-      intensity dependence of Graca & Delbruck, IISW 2021: shot-noise events are most
-      frequent in the dark; 1 Hz lies between v2e's default 0.001 Hz and its
-      "noisy" 5 Hz).
+      setting and its jitter default; the mechanism is the reset-switch junction
+      leakage studied by Nozaki & Delbruck, IEEE TED 2017);
+    - shot noise 1 Hz per pixel in darkness, falling with intensity (Graca &
+      Delbruck, IISW 2021, explain why shot-noise events are most frequent in dim
+      light; the 1/(1 + I / I_n) form is ours; 1 Hz lies between v2e's default
+      0.001 Hz and its "noisy" 5 Hz).
 ``noisy``
     A poorly lit, noisy recording, after v2e's "noisy" preset: mismatch 0.05,
     bandwidth 300 Hz (v2e's default cutoff), refractory 0.5 ms (v2e's default), leak
