@@ -255,10 +255,11 @@ class EventEmulator:
         """One step of the photoreceptor: first order, bandwidth rising with intensity."""
         cfg = self.config
         lit = intensity + cfg.linear_intensity
-        bandwidth = lit / (lit + cfg.cutoff_intensity)
-        # Exact discretisation of dy/dt = 2 pi f (x - y) for a held input.
-        alpha = torch.expm1_(bandwidth.mul_(-2 * math.pi * cfg.cutoff_hz * dt)).neg_()
-        return torch.addcmul(self._level, alpha, signal - self._level)
+        bandwidth = lit.div_(lit + cfg.cutoff_intensity)
+        # Exact discretisation of dy/dt = 2 pi f (x - y) for a held input:
+        # y += (1 - exp(-2 pi f dt)) (x - y).
+        decay = torch.expm1_(bandwidth.mul_(-2 * math.pi * cfg.cutoff_hz * dt))
+        return torch.addcmul(self._level, decay, signal - self._level, value=-1.0)
 
     def _shot_noise(self, intensity: torch.Tensor, dt: float):
         """Shot-noise events of this step by thinning: (pixel, time in step 0-1, ON?)."""
@@ -296,8 +297,7 @@ class EventEmulator:
         tick = tick.astype(np.uint16 if dt * MICROSECONDS < 65535 else np.int64)
         order = np.argsort(tick, kind="stable")
         pixel = idx.cpu().numpy()[j.cpu().numpy()[order]]
-        t = tick[order].astype(np.int64)
-        t += base
+        t = np.add(tick[order], base, dtype=np.int64)
         return Events(self._x_of[pixel], self._y_of[pixel], t, p.cpu().numpy()[order])
 
 
