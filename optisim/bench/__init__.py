@@ -1,0 +1,1 @@
+"""Aperture benchmark: analytic criteria beside learned depth error, and the report."""
