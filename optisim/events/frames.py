@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import atomic_path
 from .stream import Events, to_microseconds
 
 REPRESENTATIONS = ("count", "polarity", "voxel")
@@ -89,9 +90,7 @@ def event_frame(events: Events, height: int, width: int, t_start: float, window:
 def save_preview(frame: np.ndarray, path: str | Path, representation: str = "count") -> None:
     """A PNG of an event frame: counts in magma, polarity as red (ON) / blue (OFF),
     a voxel grid summed over time in a diverging map (red ON, blue OFF)."""
-    from matplotlib.image import imsave
-
-    from ..io import atomic_path
+    from matplotlib.image import imsave  # matplotlib is slow to import: only when drawing
 
     def scale(x: np.ndarray) -> float:
         nonzero = np.abs(x[x != 0])

@@ -90,9 +90,10 @@ def test_ramp_events_match_the_analytic_crossings():
     # Per pixel a different slope (ON rising, OFF falling), frames at irregular
     # times far apart: many events per pixel per frame step, each at its own time.
     # Log intensity stays within [log I_lin, 12]: the log part of the response.
-    duration = 0.05
-    slopes = np.array([[40.0, 97.0, 157.0], [-55.0, -110.0, -150.0]])
-    times = np.concatenate([[0.0], np.sort(np.random.default_rng(2).uniform(0, duration, 4)), [duration]])
+    # One step is longer than 65.5 ms, beyond 16-bit microsecond offsets.
+    duration = 0.1
+    slopes = np.array([[20.0, 48.5, 78.5], [-27.5, -55.0, -75.0]])
+    times = np.array([0.0, 0.0131, 0.0883, 0.0957, duration])
     events = emulate(ramp_frames(slopes, times, level0=4.0), CLEAN)
     theta = CLEAN.threshold_on
     groups = per_pixel(events, slopes.shape[1])
@@ -109,7 +110,7 @@ def test_ramp_events_match_the_analytic_crossings():
     steps = np.searchsorted(times * 1e6, events.t, side="left")
     pixel = events.y.astype(np.int64) * 3 + events.x
     per_step = np.bincount(steps * 6 + pixel)
-    assert per_step.max() >= 10
+    assert per_step.max() >= 20
 
 
 def test_feed_returns_the_events_of_the_half_open_step():
