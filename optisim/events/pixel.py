@@ -334,32 +334,36 @@ def fire(start: torch.Tensor, end: torch.Tensor, ref: torch.Tensor, th_on: torch
     if noise is not None:
         noise_j, noise_s, noise_on = noise
         if s_free is not None:  # noise during a reset carried over from the last step is lost
-            alive = noise_s.double() >= s_free.index_select(0, noise_j)
-            noise = noise_j[alive], noise_s[alive], noise_on[alive]
+            alive = _nonzero(noise_s.double() >= s_free.index_select(0, noise_j))
+            noise = tuple(x.index_select(0, alive) for x in noise)
         if not len(noise[0]):
             noise = None
     if noise is None or s_free is None:
         return _solve(start, slope, ref, th_on, th_off, s_free, refractory, noise)
 
-    # With a refractory period, pixels with noise events are solved apart: theirs
-    # may take several passes.
+    # One pass for all; pixels where a noise event fell in a reset are solved again
+    # without it (their noise may take several passes), the others' results stand.
     noise_j, noise_s, noise_on = noise
-    noisy = torch.unique_consecutive(noise_j)
-    quiet_mask = torch.ones(len(ref), dtype=torch.bool, device=ref.device)
-    quiet_mask[noisy] = False
-    quiet = _nonzero(quiet_mask)
-    ref, s_free = ref.clone(), None if s_free is None else s_free.clone()
-    out = []
-    for subset, sub_noise in ((quiet, None), (noisy, (torch.searchsorted(noisy, noise_j), noise_s, noise_on))):
-        take = partial(torch.index_select, dim=0, index=subset)
-        j, s, p, sub_ref, sub_free = _solve(take(start), take(slope), take(ref), take(th_on), take(th_off),
-                                            None if s_free is None else take(s_free), refractory, sub_noise)
-        out.append((subset.index_select(0, j), s, p))
-        ref.index_copy_(0, subset, sub_ref)
-        if s_free is not None:
-            s_free.index_copy_(0, subset, sub_free)
-    j, s, p = (torch.cat(parts) for parts in zip(*out))
-    return j, s, p, ref, s_free
+    seg = _segments(start, slope, ref, th_on, th_off, s_free, refractory, noise_j, noise_s)
+    lost = seg.lost_noise(noise_j)
+    j, s, p, new_ref, new_free = _finish(seg, noise_j, noise_s, noise_on, refractory=True)
+    if not bool(lost.any()):
+        return j, s, p, new_ref, new_free
+    redo = torch.unique_consecutive(noise_j[lost])
+    in_redo = torch.zeros(len(ref), dtype=torch.bool, device=ref.device)
+    in_redo[redo] = True
+    stay = _nonzero(~in_redo.index_select(0, j))
+    kept = _nonzero(~lost & in_redo.index_select(0, noise_j))
+    sub_noise = (torch.searchsorted(redo, noise_j.index_select(0, kept)), noise_s.index_select(0, kept),
+                 noise_on.index_select(0, kept))
+    take = partial(torch.index_select, dim=0, index=redo)
+    j2, s2, p2, ref2, free2 = _solve(take(start), take(slope), take(ref), take(th_on), take(th_off),
+                                     take(s_free), refractory, sub_noise if len(kept) else None)
+    new_ref.index_copy_(0, redo, ref2)
+    new_free.index_copy_(0, redo, free2)
+    keep = partial(torch.index_select, dim=0, index=stay)
+    return (torch.cat([keep(j), redo.index_select(0, j2)]), torch.cat([keep(s), s2]), torch.cat([keep(p), p2]),
+            new_ref, new_free)
 
 
 def _solve(start, slope, ref, th_on, th_off, s_free, refractory, noise=None):
@@ -378,12 +382,16 @@ def _solve(start, slope, ref, th_on, th_off, s_free, refractory, noise=None):
         noise_j, noise_s, noise_on = noise_j[keep], noise_s[keep], noise_on[keep]
         if not len(noise_j):
             noise_j = noise_s = noise_on = None
+    return _finish(seg, noise_j, noise_s, noise_on, s_free is not None)
 
+
+def _finish(seg, noise_j, noise_s, noise_on, refractory: bool):
+    """The events of solved segments (crossings, then noise events) and the final state."""
     j, s, p = seg.crossings()
-    if noise_j is not None:  # the noise events themselves
+    if noise_j is not None:
         j, s = torch.cat([j, noise_j]), torch.cat([s, noise_s.double()])
         p = torch.cat([p, noise_on.to(torch.uint8)])
-    ref, s_free = seg.final_state(s_free is not None)
+    ref, s_free = seg.final_state(refractory)
     return j, s, p, ref, s_free
 
 
