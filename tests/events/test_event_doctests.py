@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-MODULES = ["config", "dsec", "frames", "pixel", "stream"]
+MODULES = ["config", "dsec", "frames", "pixel", "step", "stream"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -323,7 +323,7 @@ def step_one_pixel(a, b, ref, th_on, th_off, free, tau, noise):
 
 @pytest.mark.parametrize("tau", [0.0, 0.07])
 def test_step_matches_the_event_by_event_model(tau):
-    from optisim.events.pixel import fire
+    from optisim.events.step import fire
 
     rng = np.random.default_rng(11)
     m = 400
