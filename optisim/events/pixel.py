@@ -20,7 +20,9 @@ Non-idealities, each switchable by its rate (see :class:`EmulatorConfig`):
   (cost per frame is proportional to the number of noise events, not pixels);
   a noise event resets the pixel like any other event.
 
-Memory does not grow with the sequence: the state is a few (H*W,) tensors.
+Memory does not grow with the sequence: the state is a few (H*W,) tensors. A step
+touches every pixel once (log response, comparison with the memorised value), then
+works only on the pixels that fire (:func:`optisim.events.step.fire`).
 """
 
 from __future__ import annotations
