@@ -1,0 +1,64 @@
+"""The end-to-end demo: every stage once, on small defaults, with a report."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from ..io import check_output_dir
+from .run import BenchSettings, run_config
+
+APERTURE, FOCUS = "w", 0.5
+
+
+def demo_settings(tiny: bool) -> BenchSettings:
+    if tiny:
+        return BenchSettings.tiny()
+    quick = BenchSettings.quick()
+    return dataclasses.replace(
+        quick,
+        depths=tuple(np.round(np.arange(0.3, 2.51, 0.1), 3)),
+        train_sets=("augment.flip_horizontal=0.5", "samples=128", "shard_size=16", "bank.depth_count=12",
+                    "bank.phases=1", "bank.sharp_spp=8", "bank.psf_spp=32"),
+        train_config_sets=("epochs=15",),
+        eval_sets=("samples=9", "shard_size=3", "scenes.distances=[0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.25,2.5]",
+                   "render.spp=32"),
+    )
+
+
+def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> Path:
+    """Run the demo into ``out``; returns the path of its HTML report."""
+    from ..apertures import load_aperture
+    from ..config import CameraConfig
+    from ..factory.build import show_dataset
+    from ..factory.executors import LocalExecutor
+    from ..progress import progress
+    from ..render.psf_bank import build_psf_bank
+    from .report import write_report
+
+    out = check_output_dir(out)
+    settings = demo_settings(tiny)
+    aperture = load_aperture(APERTURE)
+    camera = CameraConfig.preset("full", focus_distance=FOCUS)
+    depths = settings.depths
+    print(f"1/4 PSF bank of {APERTURE} at Z_f = {FOCUS} m")
+    with progress(total=len(depths), desc="PSF bank", unit="psf") as bar:
+        build_psf_bank(aperture, camera, depths, out / "psf_bank", size=settings.psf_size, spp=settings.psf_spp,
+                       on_depth=bar.update)
+    print("2/4 event-frame bank, composed training set and rendered box benchmark; 3/4 training; evaluation")
+    result = run_config(settings, APERTURE, FOCUS, str(out), executor=LocalExecutor(workers), progress=True)
+    work = Path(result["_dir"])
+    print("4/4 report")
+    show_dataset(work / "train", out / "training_samples.png", count=4)
+    show_dataset(work / "benchmark", out / "benchmark_samples.png", count=3)
+    extra = [out / "psf_bank" / "contact_sheet.png", out / "training_samples.png", out / "benchmark_samples.png",
+             work / "run" / "loss_curve.png", work / "eval" / "samples.png"]
+    learned = result["learned"]
+    notes = [f"W aperture at Z_f = {FOCUS} m: composed planar-wall training set of the factory, the quick network, "
+             "evaluated on the box obstacle rendered end to end.",
+             f"L1 {100 * learned['l1_m']:.1f} cm ({learned['relative_error_pct']:.1f} %), against "
+             f"{100 * learned['baseline_l1_m']:.1f} cm for predicting the mean training depth everywhere."]
+    return write_report([result], out, title="optisim demo", notes=notes,
+                        extra_figures=[p for p in extra if p.is_file()])["html"]

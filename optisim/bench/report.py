@@ -1,0 +1,244 @@
+"""The benchmark report: figures like the paper's, a ranking, CSV, Markdown and HTML.
+
+Figures (PNG, also embedded in ``report.html`` so it is one self-contained file):
+
+* ``psf_montage_<aperture>.png`` - the PSF across depth for each focus distance (Fig. 4);
+* ``error_vs_distance.png`` - learned L1 error against box distance, one panel per
+  aperture, one line per focus distance (Fig. 5);
+* ``blur_sensitivity.png`` - measured |ds/dZ| of every aperture against Eq. 7 (Fig. 3);
+* ``criteria.png`` - Levin's discriminability and Zhou & Nayar's Wiener error across depth.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..io import atomic_path, write_json
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    _plt().close(fig)
+
+
+def psf_montage(results: list[dict], out: Path, aperture: str, max_columns: int = 8) -> Path:
+    plt = _plt()
+    rows = [r for r in results if r["aperture"] == aperture]
+    depths = np.asarray(rows[0]["criteria"]["depths_m"])
+    columns = np.unique(np.linspace(0, len(depths) - 1, min(max_columns, len(depths))).round().astype(int))
+    fig, axes = plt.subplots(len(rows), len(columns), figsize=(1.5 * len(columns), 1.6 * len(rows) + 0.5),
+                             squeeze=False)
+    for i, r in enumerate(rows):
+        psfs = np.load(Path(r["_dir"]) / "psfs.npz")["psfs"]
+        c = psfs.shape[-1] // 2
+        half = max(8, int(np.ceil(max(r["criteria"]["blur_size_px"]) * 0.9)))
+        for j, k in enumerate(columns):
+            ax = axes[i, j]
+            patch = psfs[k, max(c - half, 0):c + half + 1, max(c - half, 0):c + half + 1]
+            ax.imshow(np.sqrt(patch / max(patch.max(), 1e-30)), cmap="inferno", interpolation="nearest")
+            ax.set_xticks([]), ax.set_yticks([])
+            if i == 0:
+                ax.set_title(f"{depths[k]:.2f} m", fontsize=8)
+            if j == 0:
+                ax.set_ylabel(f"Z_f {r['focus_distance']:g} m", fontsize=8)
+    fig.suptitle(f"PSF of {aperture} across depth (sqrt scale)", fontsize=10)
+    fig.tight_layout()
+    path = out / f"psf_montage_{aperture}.png"
+    _save(fig, path)
+    return path
+
+
+def error_vs_distance(results: list[dict], out: Path) -> Path | None:
+    learned = [r for r in results if r.get("learned")]
+    if not learned:
+        return None
+    plt = _plt()
+    apertures = list(dict.fromkeys(r["aperture"] for r in learned))
+    cols = min(3, len(apertures))
+    rows = math.ceil(len(apertures) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False, sharey=True)
+    for ax in axes.ravel()[len(apertures):]:
+        ax.axis("off")
+    for ax, (letter, name) in zip(axes.ravel(), zip("abcdefghijklmnop", apertures)):
+        for r in (r for r in learned if r["aperture"] == name):
+            table = r["learned"].get("by_object_distance") or []
+            if table:
+                x = [row["object_distance_m"] for row in table]
+                y = [100 * row["l1_m"] for row in table]
+                ax.plot(x, y, "o-", label=f"Z_f = {r['focus_distance']:g} m")
+        ax.set_title(f"({letter}) {name}", fontsize=10)
+        ax.set_xlabel("object distance Z (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("L1 depth error (cm)")
+    fig.suptitle("Learned depth error on the rendered box benchmark", fontsize=11)
+    fig.tight_layout()
+    path = out / "error_vs_distance.png"
+    _save(fig, path)
+    return path
+
+
+def blur_sensitivity(results: list[dict], out: Path) -> Path:
+    plt = _plt()
+    focuses = sorted({r["focus_distance"] for r in results})
+    fig, axes = plt.subplots(1, len(focuses), figsize=(4.6 * len(focuses), 3.6), squeeze=False)
+    for ax, focus in zip(axes[0], focuses):
+        rows = [r for r in results if r["focus_distance"] == focus]
+        first = rows[0]["criteria"]
+        z = np.asarray(first["depths_m"])
+        beyond = z > focus
+        ax.plot(z[beyond], np.asarray(first["eq7_px_per_m"])[beyond], "k--", label="Eq. 7 (9 mm frame)")
+        for r in rows:
+            c = r["criteria"]
+            ax.plot(z[beyond], np.asarray(c["sensitivity_px_per_m"])[beyond], label=r["aperture"])
+        ax.set_yscale("log")
+        ax.set_xlabel("object distance Z (m)")
+        ax.set_ylabel("|ds/dZ| (px/m, 4.86 um px)")
+        ax.set_title(f"Z_f = {focus:g} m", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle("Blur sensitivity: PSF size (2 x RMS radius) vs Eq. 7", fontsize=10)
+    fig.tight_layout()
+    path = out / "blur_sensitivity.png"
+    _save(fig, path)
+    return path
+
+
+def criteria_figure(results: list[dict], out: Path) -> Path:
+    plt = _plt()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for r in results:
+        c = r["criteria"]
+        z = np.asarray(c["depths_m"])
+        label = f"{r['aperture']} Z_f={r['focus_distance']:g}"
+        a.plot(0.5 * (z[1:] + z[:-1]), c["discriminability"], label=label)
+        b.plot(z, c["wiener_error"], label=label)
+    a.set_yscale("log"), b.set_yscale("log")
+    a.set_title("Depth discriminability (Levin et al. 2007), higher is better", fontsize=9)
+    b.set_title("Wiener deblurring error (Zhou & Nayar 2009), lower is better", fontsize=9)
+    for ax in (a, b):
+        ax.set_xlabel("depth (m)")
+        ax.grid(alpha=0.3, which="both")
+    a.set_ylabel("symmetric KL between neighbouring depths (nats)")
+    b.set_ylabel("expected error per frequency")
+    b.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    path = out / "criteria.png"
+    _save(fig, path)
+    return path
+
+
+def summary_rows(results: list[dict]) -> list[dict]:
+    """One row per configuration, ranked: learned L1 first, then discriminability."""
+    rows = []
+    for r in results:
+        learned = r.get("learned") or {}
+        rows.append({
+            "aperture": r["aperture"],
+            "focus_m": r["focus_distance"],
+            "l1_cm": round(100 * learned["l1_m"], 2) if "l1_m" in learned else "",
+            "error_pct": round(learned["relative_error_pct"], 2) if "relative_error_pct" in learned else "",
+            "baseline_l1_cm": round(100 * learned["baseline_l1_m"], 2) if "baseline_l1_m" in learned else "",
+            "discriminability_mean": round(r["criteria"]["discriminability_mean"], 2),
+            "wiener_error_mean": float(f"{r['criteria']['wiener_error_mean']:.4g}"),
+            "mtf_near_zero_pct": round(100 * r["criteria"]["near_zero_fraction_mean"], 2),
+            "open_area_mm2": round(r["open_area_mm2"], 2),
+            "light_f_number": round(r["light_f_number"], 2),
+            "printable": r["printable"],
+        })
+
+    def rank(row: dict) -> tuple:
+        l1 = row["l1_cm"] if row["l1_cm"] != "" else math.inf
+        return (l1, -row["discriminability_mean"])
+
+    rows.sort(key=rank)
+    for i, row in enumerate(rows, 1):
+        row["rank"] = i
+    return rows
+
+
+COLUMNS = [("rank", "rank"), ("aperture", "aperture"), ("focus_m", "Z_f (m)"), ("l1_cm", "L1 (cm)"),
+           ("error_pct", "error (%)"), ("baseline_l1_cm", "mean-depth L1 (cm)"),
+           ("discriminability_mean", "KL discriminability"), ("wiener_error_mean", "Wiener error"),
+           ("mtf_near_zero_pct", "MTF near zero (%)"), ("open_area_mm2", "open area (mm^2)"),
+           ("light_f_number", "light f-number"), ("printable", "printable")]
+
+
+def _markdown_table(rows: list[dict]) -> str:
+    head = "| " + " | ".join(title for _, title in COLUMNS) + " |"
+    rule = "|" + "---|" * len(COLUMNS)
+    body = ["| " + " | ".join(str(row[k]) for k, _ in COLUMNS) + " |" for row in rows]
+    return "\n".join([head, rule, *body])
+
+
+def _embed(path: Path) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(path.stem)}">'
+
+
+def write_report(results: list[dict], out: Path, title: str = "Aperture benchmark", notes: list[str] = (),
+                 extra_figures: list[Path] = ()) -> dict[str, Path]:
+    """Write every figure, ``results.csv``, ``results.json``, ``report.md`` and ``report.html``."""
+    out.mkdir(parents=True, exist_ok=True)
+    figures: list[tuple[str, Path]] = []
+    for name in dict.fromkeys(r["aperture"] for r in results):
+        figures.append((f"PSF of {name} across depth", psf_montage(results, out, name)))
+    if (p := error_vs_distance(results, out)) is not None:
+        figures.append(("Learned depth error against distance", p))
+    figures.append(("Blur sensitivity", blur_sensitivity(results, out)))
+    figures.append(("Analytic criteria", criteria_figure(results, out)))
+    figures.extend((p.stem.replace("_", " "), p) for p in extra_figures)
+    rows = summary_rows(results)
+    with atomic_path(out / "results.csv") as tmp:
+        with open(tmp, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=[k for k, _ in COLUMNS])
+            writer.writeheader()
+            writer.writerows({k: row[k] for k, _ in COLUMNS} for row in rows)
+    write_json(out / "results.json", [{k: v for k, v in r.items() if not k.startswith("_")} for r in results])
+    best = rows[0]
+    source = next(r["aperture_source"] for r in results if r["aperture"] == best["aperture"])
+    export = f"optisim aperture export {source} --out {best['aperture']}.stl"
+    lines = [f"# {title}", "", *notes, "", f"**Best: {best['aperture']} at Z_f = {best['focus_m']} m.** "
+             f"To print it: `{export}`", "", "## Ranking", "", _markdown_table(rows), ""]
+    for caption, path in figures:
+        lines += [f"## {caption}", "", f"![{caption}]({path.name})", ""]
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text("\n".join(lines))
+    table = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(row[k]))}</td>" for k, _ in COLUMNS) + "</tr>" for row in rows)
+    head = "".join(f"<th>{html.escape(t)}</th>" for _, t in COLUMNS)
+    sections = "".join(f"<h2>{html.escape(c)}</h2>{_embed(p)}" for c, p in figures)
+    notes_html = "".join(f"<p>{html.escape(n)}</p>" for n in notes)
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}}
+table{{border-collapse:collapse;font-size:13px}}td,th{{border:1px solid #bbb;padding:3px 8px;text-align:right}}
+th{{background:#eee}}img{{max-width:100%;display:block;margin:0.5em 0}}code{{background:#f3f3f3;padding:1px 4px}}</style>
+</head><body><h1>{html.escape(title)}</h1>{notes_html}
+<p><b>Best: {html.escape(best['aperture'])} at Z_f = {best['focus_m']} m.</b> To print it:
+<code>{html.escape(export)}</code></p>
+<h2>Ranking</h2><table><tr>{head}</tr>{table}</table>{sections}
+<script>addEventListener("load",()=>{{const i=[...document.images];
+document.body.dataset.images=i.filter(x=>x.complete&&x.naturalWidth>0).length+"/"+i.length}})</script>
+</body></html>
+"""
+    with atomic_path(out / "report.html") as tmp:
+        tmp.write_text(page)
+    return {"html": out / "report.html", "markdown": out / "report.md", "csv": out / "results.csv"}
+

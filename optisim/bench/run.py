@@ -1,0 +1,223 @@
+"""Running the aperture benchmark: one configuration (aperture x focus distance) at a time.
+
+For each configuration, :func:`run_config` computes
+
+1. the PSFs across depth (Mitsuba light tracing at the full sensor's pitch, with
+   diffraction) and from them the analytic criteria of :mod:`.criteria`;
+2. printability and light throughput of the mask;
+3. the learned error: a composed planar-wall dataset for this configuration, the
+   network trained on it, and its error on the box benchmark rendered end to end.
+
+Results are cached per configuration in ``OUT/configs/<aperture>_zf<focus>/result.json``
+under the hash of everything they depend on: a rerun computes only what changed.
+Configurations run in parallel through the factory's executors (one per worker; the
+stages inside a configuration run in that worker).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..config import CameraConfig, to_dict
+from ..errors import OptisimError
+from ..io import read_json, stable_hash, write_json
+from . import criteria
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchSettings:
+    """What the benchmark computes for every configuration."""
+
+    depths: tuple[float, ...] = tuple(np.round(np.arange(0.3, 2.51, 0.1), 3))
+    """Depths of the PSFs behind the analytic criteria, metres."""
+    psf_size: int = 129
+    """PSF patch side, pixels of the full-size sensor (4.86 um)."""
+    psf_spp: int = 64
+    """Light paths per PSF pixel."""
+    noise: float = 0.01
+    """Sensor noise relative to the image, for the KL and Wiener criteria."""
+    learned: bool = True
+    """Train and evaluate a network per configuration (the expensive part)."""
+    train_recipe: str = "planar_wall"
+    """Dataset recipe of the training set (aperture and focus are set per configuration)."""
+    train_sets: tuple[str, ...] = ("augment.flip_horizontal=0.0",)
+    """Overrides of the training recipe; flips off, since they are not valid for every mask."""
+    train_config: str = "nightsight"
+    """Training recipe (train/<name>.toml or a file)."""
+    train_config_sets: tuple[str, ...] = ()
+    """Overrides of the training recipe."""
+    eval_recipe: str = "box_obstacle_eval"
+    """Rendered benchmark recipe."""
+    eval_sets: tuple[str, ...] = ()
+    """Overrides of the benchmark recipe."""
+
+    @classmethod
+    def quick(cls) -> BenchSettings:
+        """A CPU-sized run: fewer PSFs, small datasets, the quick network."""
+        return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, psf_spp=32,
+                   train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=12",
+                               "bank.phases=1", "bank.sharp_spp=8", "bank.psf_spp=32"),
+                   train_config="quick", train_config_sets=("epochs=12",),
+                   eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]",
+                              "render.spp=32"))
+
+    @classmethod
+    def tiny(cls) -> BenchSettings:
+        """The smallest settings that exercise every stage (for tests and CI)."""
+        return cls(depths=(0.4, 0.8, 1.6), psf_size=65, psf_spp=8,
+                   train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
+                               "bank.phases=1", "bank.sharp_spp=2", "bank.psf_spp=8"),
+                   train_config="quick", train_config_sets=("epochs=1", "bn_batches=1"),
+                   eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]", "render.spp=4"))
+
+
+def config_name(aperture_name: str, focus: float) -> str:
+    return f"{aperture_name}_zf{focus:.2f}"
+
+
+def config_key(settings: BenchSettings, aperture, focus: float) -> str:
+    return stable_hash({"settings": to_dict(settings), "aperture_sha256": aperture.sha256, "focus": focus,
+                        "version": __version__})
+
+
+def psfs_and_criteria(settings: BenchSettings, aperture, focus: float) -> tuple[np.ndarray, dict]:
+    """PSFs at the settings' depths and every analytic criterion computed from them."""
+    from .. import optics
+    from ..render.psf import MASK_RESOLUTION, PSFSpec, pupil_kernel, render_psfs
+    from ..render.variant import use_variant
+
+    use_variant()
+    camera = CameraConfig.preset("full", focus_distance=focus).with_mask_diameter(aperture.frame_diameter_mm * 1e-3)
+    spec = PSFSpec(camera, size=settings.psf_size)
+    mask = aperture.raster(MASK_RESOLUTION)
+    kernel = pupil_kernel(spec, mask, aperture.f_number(camera.lens.focal_length * 1e3))
+    depths = np.asarray(settings.depths, dtype=np.float64)
+    psfs = np.stack(render_psfs(mask, spec, depths, spp=settings.psf_spp, kernel=kernel))
+    lens, pitch = camera.lens, camera.sensor.pixel_pitch
+    sizes = np.array([criteria.blur_size(p) for p in psfs])
+    pairs = [criteria.discriminability(a, b, settings.noise) for a, b in zip(psfs[:-1], psfs[1:])]
+    wiener = [criteria.wiener_error(p, settings.noise) for p in psfs]
+    beyond = depths > focus
+    result = {
+        "depths_m": depths.tolist(),
+        "blur_size_px": sizes.tolist(),
+        "sensitivity_px_per_m": criteria.blur_sensitivity_measured(depths, sizes).tolist(),
+        "eq1_blur_px": optics.blur_diameter_px(depths, lens.focal_length, lens.f_number, focus, pitch).tolist(),
+        "eq7_px_per_m": (optics.blur_sensitivity(depths, lens.focal_length, lens.f_number, focus) / pitch).tolist(),
+        "discriminability": pairs,
+        "discriminability_mean": float(np.mean([p for p, b in zip(pairs, beyond[1:]) if b] or pairs)),
+        "wiener_error": wiener,
+        "wiener_error_mean": float(np.mean(np.asarray(wiener)[beyond] if beyond.any() else wiener)),
+        "mtf_zeros": [criteria.mtf_zeros(p).tolist() for p in psfs],
+        "near_zero_fraction_mean": float(np.mean([criteria.near_zero_fraction(p) for p in psfs[beyond]]
+                                                 if beyond.any() else [0.0])),
+        "pixel_pitch_m": pitch,
+    }
+    return psfs, result
+
+
+def learned_error(settings: BenchSettings, aperture_source: str, focus: float, work: Path, executor=None,
+                  progress: bool = False) -> dict:
+    """Train on composed planar-wall data of this configuration; error on the rendered box.
+
+    Datasets are built by ``executor`` (this process when None).
+    """
+    from ..factory.build import build_dataset
+    from ..factory.executors import LocalExecutor
+    from ..factory.recipe import load_recipe
+    from ..train.config import load_train_config
+    from ..train.evaluate import evaluate
+    from ..train.loop import train_model
+
+    common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}"]
+    quiet = {"progress": progress, "log": (print if progress else lambda s: None)}
+    with (executor or LocalExecutor(1)) as pool:
+        train_recipe = load_recipe(settings.train_recipe, [*common, *settings.train_sets])
+        build_dataset(train_recipe, work / "train", pool, resume=True, **quiet)
+        eval_recipe = load_recipe(settings.eval_recipe, [*common, *settings.eval_sets])
+        build_dataset(eval_recipe, work / "benchmark", pool, resume=True, **quiet)
+    config = load_train_config(train_config_path(settings.train_config), list(settings.train_config_sets))
+    if (work / "run").exists():
+        shutil.rmtree(work / "run")  # a partial run from an interrupted benchmark
+    run = train_model(config, work / "train", work / "run", progress=progress)
+    metrics = evaluate(run, work / "benchmark", work / "eval", progress=progress)
+    return {key: metrics[key] for key in ("l1_m", "relative_error_pct", "rmse_m", "baseline_l1_m",
+                                          "by_object_distance", "by_depth") if key in metrics}
+
+
+def train_config_path(name: str) -> Path:
+    path = Path(name)
+    if path.suffix == ".toml" or len(path.parts) > 1:
+        return path
+    from ..factory.recipe import RECIPES_DIR
+
+    return RECIPES_DIR.parent / "train" / f"{name}.toml"
+
+
+def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_dir: str, executor=None,
+               progress: bool = False) -> dict:
+    """Compute (or read from the cache) one configuration's result; returns it.
+
+    ``executor`` builds the configuration's datasets (this process when None);
+    ``progress`` shows every stage's progress bar.
+    """
+    from ..apertures import check_printability, load_aperture
+
+    aperture = load_aperture(aperture_source)
+    work = Path(out_dir) / "configs" / config_name(aperture.name, focus)
+    key = config_key(settings, aperture, focus)
+    cached = work / "result.json"
+    if cached.is_file():
+        result = read_json(cached)
+        if result.get("key") == key:
+            return {**result, "cached": True, "_dir": str(work)}
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    psfs, crit = psfs_and_criteria(settings, aperture, focus)
+    np.savez_compressed(work / "psfs.npz", psfs=psfs, depths=np.asarray(settings.depths))
+    t_criteria = time.perf_counter() - t0
+    report = check_printability(aperture)
+    result = {
+        "key": key,
+        "aperture": aperture.name,
+        "aperture_source": aperture_source,
+        "aperture_sha256": aperture.sha256,
+        "focus_distance": focus,
+        "criteria": crit,
+        "printable": report.printable,
+        "printability": report.summary(),
+        "open_area_mm2": aperture.open_area_mm2,
+        "open_fraction": aperture.open_fraction,
+        "f_number": aperture.f_number(16.0),
+        "light_f_number": aperture.light_f_number(16.0),
+        "learned": None,
+        "seconds": {"criteria": round(t_criteria, 1)},
+    }
+    if settings.learned:
+        t0 = time.perf_counter()
+        result["learned"] = learned_error(settings, aperture_source, focus, work, executor, progress)
+        result["seconds"]["learned"] = round(time.perf_counter() - t0, 1)
+    write_json(cached, result)
+    return {**result, "cached": False, "_dir": str(work)}
+
+
+def run_benchmark(settings: BenchSettings, apertures: list[str], focuses: list[float], out_dir: str | Path,
+                  executor, progress: bool = True) -> list[dict]:
+    """Every configuration, through ``executor`` (cached ones are not recomputed)."""
+    from ..apertures import load_aperture
+    from ..progress import progress as bar
+
+    if not apertures or not focuses:
+        raise OptisimError("the benchmark needs at least one aperture and one focus distance")
+    names = [load_aperture(a).name for a in apertures]
+    if len(set(names)) != len(names):
+        raise OptisimError(f"apertures with the same name would share results: {', '.join(names)}")
+    tasks = [(settings, a, f, str(out_dir)) for a in apertures for f in focuses]
+    with bar(total=len(tasks), desc="configurations", unit="config", enabled=progress) as b:
+        return executor.run(run_config, tasks, lambda i, r: b.update())

@@ -1,0 +1,73 @@
+"""``optisim bench apertures``: every aperture at every focus distance, one report."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ORDER = 60
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmark aperture designs before printing them")
+    verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
+    a = verbs.add_parser("apertures", help="criteria, learned error and printability of every aperture and focus",
+                         description="Compare apertures: PSFs across depth and the analytic criteria of the "
+                                     "coded-aperture literature, a network trained per configuration on composed "
+                                     "planar-wall data and evaluated on the rendered box benchmark, printability "
+                                     "and throughput. Writes report.html, report.md, results.csv and the figures.")
+    a.add_argument("--apertures", default="pinhole,open,zhou1,zhou2,levin,w",
+                   help="comma list of built-in names and/or SVG (or STL) files of your own")
+    a.add_argument("--focus", default="0.25,0.5,0.75", help="focus distances in metres, comma list")
+    a.add_argument("--out", required=True, type=Path, help="output directory (also the cache of finished configs)")
+    size = a.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a CPU-sized run (small datasets, the quick network)")
+    size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
+    a.add_argument("--no-learned", action="store_true", help="analytic criteria and printability only")
+    a.add_argument("--workers", type=int, default=1, help="configurations computed in parallel")
+    a.add_argument("--executor", choices=["local", "ray"], default="local")
+    a.add_argument("--address", default=None, help="Ray cluster address")
+    a.add_argument("--export-winner", type=Path, default=None, metavar="FILE.stl",
+                   help="export the best-ranked aperture as an STL for printing")
+    a.set_defaults(func=run_apertures)
+
+
+def run_apertures(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from ..apertures import export_stl, load_aperture
+    from ..bench.report import summary_rows, write_report
+    from ..bench.run import BenchSettings, run_benchmark
+    from ..errors import OptisimError
+    from ..factory.executors import make_executor
+    from ..io import check_output_dir
+
+    check_output_dir(args.out)
+    apertures = [a.strip() for a in args.apertures.split(",") if a.strip()]
+    for name in apertures:
+        load_aperture(name)  # an unknown name or a bad file fails here, before any work
+    try:
+        focuses = [float(f) for f in args.focus.split(",") if f.strip()]
+    except ValueError:
+        raise OptisimError(f"--focus {args.focus!r}: expected metres, e.g. 0.25,0.5,0.75") from None
+    if any(f <= 0.016 for f in focuses):
+        raise OptisimError("--focus: every focus distance must exceed the 16 mm focal length")
+    settings = BenchSettings.tiny() if args.tiny else BenchSettings.quick() if args.quick else BenchSettings()
+    if args.no_learned:
+        settings = dataclasses.replace(settings, learned=False)
+    with make_executor(args.executor, args.workers, args.address) as executor:
+        results = run_benchmark(settings, apertures, focuses, args.out, executor)
+    computed = sum(not r["cached"] for r in results)
+    mode = "tiny" if args.tiny else "quick" if args.quick else "full"
+    notes = [f"{len(apertures)} apertures x {len(focuses)} focus distances, {mode} settings; "
+             f"{computed} configuration(s) computed, {len(results) - computed} from the cache. Criteria from PSFs "
+             "at the full sensor's 4.86 um pitch; learned error on the small camera (320 x 180)."]
+    paths = write_report(results, args.out, notes=notes)
+    best = summary_rows(results)[0]
+    print(f"computed {computed} of {len(results)} configurations; best: {best['aperture']} at Z_f = {best['focus_m']} m")
+    print(f"report: {paths['html']}")
+    if args.export_winner is not None:
+        source = next(r["aperture_source"] for r in results if r["aperture"] == best["aperture"])
+        export_stl(load_aperture(source), args.export_winner)
+        print(f"wrote {args.export_winner}")
+    return 0

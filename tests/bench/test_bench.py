@@ -1,0 +1,119 @@
+"""The aperture benchmark and the demo, end to end on the smallest settings."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from conftest import assert_one_line_error
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def own_mask(tmp_path_factory):
+    """A user's design: a ring-free 'V' opening, symmetric left-right."""
+    path = tmp_path_factory.mktemp("masks") / "vee.svg"
+    path.write_text('<svg xmlns="http://www.w3.org/2000/svg" viewBox="-4.5 -4.5 9 9" width="9mm" height="9mm">'
+                    '<circle r="4.5" fill="black"/>'
+                    '<polygon points="-3,-2.5 -1.8,-2.5 0,1.5 1.8,-2.5 3,-2.5 0.6,3 -0.6,3" fill="white"/></svg>')
+    return path
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory, own_mask):
+    """A tiny benchmark: a built-in and a user's SVG at two focus distances."""
+    from conftest import CliResult
+    from optisim.cli import main
+
+    out = tmp_path_factory.mktemp("bench") / "report"
+    code = main(["bench", "apertures", "--apertures", f"w,{own_mask}", "--focus", "0.5,0.75", "--out", str(out),
+                 "--tiny", "--export-winner", str(out / "winner.stl")])
+    return out, CliResult(code, "", "")
+
+
+@pytest.mark.slow
+def test_report_holds_every_configuration(bench):
+    out, result = bench
+    assert result.code == 0
+    with open(out / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted((r["aperture"], float(r["focus_m"])) for r in rows) == [
+        ("vee", 0.5), ("vee", 0.75), ("w", 0.5), ("w", 0.75)]
+    assert sorted(int(r["rank"]) for r in rows) == [1, 2, 3, 4]
+    for row in rows:
+        assert float(row["l1_cm"]) > 0 and float(row["discriminability_mean"]) > 0
+    md = (out / "report.md").read_text()
+    for name in ("psf_montage_w.png", "psf_montage_vee.png", "error_vs_distance.png", "blur_sensitivity.png",
+                 "criteria.png"):
+        assert (out / name).is_file() and name in md
+    results = json.loads((out / "results.json").read_text())
+    assert {r["aperture"] for r in results} == {"w", "vee"}
+    assert all(r["learned"]["by_object_distance"] for r in results)
+    # the winner went straight to a printable STL
+    import trimesh
+
+    mesh = trimesh.load(out / "winner.stl")
+    assert mesh.is_watertight and mesh.volume > 0
+
+
+@pytest.mark.slow
+def test_a_cached_rerun_recomputes_nothing(bench, cli, monkeypatch, tmp_path):
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)  # the rerun rewrites the report: leave the module's alone
+    import optisim.bench.run as run
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a cached configuration was recomputed")
+
+    monkeypatch.setattr(run, "psfs_and_criteria", forbidden)
+    monkeypatch.setattr(run, "learned_error", forbidden)
+    result = cli("bench", "apertures", "--apertures", "w", "--focus", "0.5,0.75", "--out", out, "--tiny")
+    assert result.code == 0, result.err
+    assert "computed 0 of 2 configurations" in result.out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (./setup.sh --test installs it)")
+def test_html_report_opens_in_a_real_browser(bench, tmp_path):
+    out, _ = bench
+    page = (out / "report.html").as_uri()
+    dom = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'a'}", "--dump-dom", page],
+                         capture_output=True, text=True, timeout=120).stdout
+    loaded, total = (int(v) for v in dom.split('data-images="')[1].split('"')[0].split("/"))
+    assert total >= 5 and loaded == total  # every figure decoded
+    shot = tmp_path / "shot.png"
+    subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'b'}", "--window-size=1280,2400",
+                    f"--screenshot={shot}", page], capture_output=True, timeout=120, check=True)
+    from PIL import Image
+
+    pixels = np.asarray(Image.open(shot).convert("L"), dtype=float)
+    assert pixels.shape[1] == 1280
+    assert pixels.std() > 20 and (pixels < 128).mean() > 0.02  # text and figures, not a blank page
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end(cli, tmp_path):
+    out = tmp_path / "demo"
+    result = cli("demo", "--out", out, "--tiny", "--workers", "1")
+    assert result.code == 0, result.err
+    assert f"report: {out / 'report.html'}" in result.out
+    for name in ("psf_bank/bank.json", "psf_bank/contact_sheet.png", "training_samples.png",
+                 "benchmark_samples.png", "error_vs_distance.png", "report.md"):
+        assert (out / name).is_file(), name
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 8
+
+
+def test_bad_bench_input_is_one_line(cli, tmp_path):
+    assert_one_line_error(cli("bench", "apertures", "--apertures", "w,hexagon", "--out", tmp_path / "r"), "hexagon")
+    assert_one_line_error(cli("bench", "apertures", "--focus", "0.01", "--out", tmp_path / "r"), "focus")
+    assert_one_line_error(cli("bench", "apertures", "--focus", "near", "--out", tmp_path / "r"), "--focus")
+    assert not (tmp_path / "r").exists()
