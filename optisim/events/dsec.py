@@ -17,8 +17,8 @@ millisecond from 0 to the first whole millisecond after the recording's end, so 
 window inside the recording can be sliced. Event arrays are chunked and compressed
 with Blosc/Zstd (``hdf5plugin``; readers need ``import hdf5plugin``). File
 attributes, beyond DSEC: ``format``, ``width``, ``height``, ``t_end`` (end of the
-recording, microseconds on the same clock as ``t_offset``) and whatever the writer
-was given (the emulator config as JSON, the seed).
+recording, microseconds on the same clock as ``t_offset``: every event is before it)
+and whatever the writer was given (the emulator config as JSON, the seed).
 
 Writing streams: :class:`EventWriter` appends chunks as they come (memory does not
 grow with the recording) to a temporary file renamed into place on close.
@@ -207,7 +207,8 @@ class EventFile:
         self.attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
         n = len(self._t)
         last = int(self._t[-1]) if n else 0
-        self.t_end_us = int(self.attrs.get("t_end", last + self.t_offset_us))
+        # Events lie before the recording's end; without the attribute, just after the last.
+        self.t_end_us = int(self.attrs.get("t_end", last + 1 + self.t_offset_us))
         if "width" in self.attrs and "height" in self.attrs:
             self.width, self.height = int(self.attrs["width"]), int(self.attrs["height"])
         else:  # a file from elsewhere: the extent of its events

@@ -123,3 +123,25 @@ def test_unreadable_files_are_one_line_errors(tmp_path):
         EventFile(other)
     with pytest.raises(OptisimError, match="no such file"):
         EventFile(tmp_path / "missing.h5")
+
+
+def test_a_dsec_file_from_elsewhere_is_read_by_window(tmp_path):
+    # Written as DSEC's own tools do: the datasets only, no attributes.
+    events = random_events(5000, 0, 20_000, seed=3)
+    events.t[-3:] = 20_000  # the last events on a window's edge
+    path = tmp_path / "dsec.h5"
+    t_offset = 1_600_000_000_000_000  # a DSEC-like absolute clock, microseconds
+    with h5py.File(path, "w") as f:
+        for name, dtype in (("x", np.uint16), ("y", np.uint16), ("p", np.uint8)):
+            f.create_dataset(f"events/{name}", data=getattr(events, name).astype(dtype), **hdf5plugin.Blosc())
+        f.create_dataset("events/t", data=events.t.astype(np.uint32), **hdf5plugin.Blosc())
+        f.create_dataset("ms_to_idx", data=ms_to_idx(events.t, 22))
+        f.create_dataset("t_offset", data=np.int64(t_offset))
+    with EventFile(path) as f:
+        assert (f.width, f.height) == (int(events.x.max()) + 1, int(events.y.max()) + 1)
+        got = f.read_us(t_offset + 5_000, t_offset + 12_000)
+        keep = (events.t >= 5_000) & (events.t < 12_000)
+        assert np.array_equal(got.t - t_offset, events.t[keep]) and np.array_equal(got.p, events.p[keep])
+        starts = [start for start, _ in f.windows(0.005)]
+        assert starts == [t_offset + i * 5000 for i in range(5)]
+        assert sum(len(ev) for _, ev in f.windows(0.005)) == len(events)
