@@ -149,7 +149,7 @@ class EventEmulator:
         self._blind_until = None
         if self.config.refractory_period > 0:
             self._blind_until = torch.full_like(self._ref, -math.inf, dtype=torch.float64)
-        self._t = float(t0)
+        self._t = self._leak_since = float(t0)  # leak counted from here
 
     def feed(self, frame, t: float) -> Events:
         """Advance to the frame at time ``t`` (seconds); returns the events of (t_prev, t].
@@ -170,8 +170,10 @@ class EventEmulator:
         signal = log_intensity(frame, cfg)
         if cfg.cutoff_hz > 0:
             signal = self._low_pass(signal, frame, dt)
-        drift = None if self._leak is None else self._leak * dt
-        end = signal if drift is None else signal + drift
+        # Leak lowers the memorised values at a steady rate; the same as raising the
+        # pixel's output by the leak since the reset, which touches one array, not two.
+        leak_t0 = t0 - self._leak_since
+        end = signal if self._leak is None else torch.add(signal, self._leak, alpha=t - self._leak_since)
         candidate = outside(end - self._ref, self.threshold_on, self._minus_threshold_off)
         if self._blind_until is not None:
             candidate |= above(self._blind_until, t0)  # still held in reset, or released in this step
@@ -188,15 +190,19 @@ class EventEmulator:
                 s_free = ((take(self._blind_until) - t0) / dt).clamp_min_(0)
             if noise is not None:
                 noise = (torch.searchsorted(idx, noise[0]), noise[1], noise[2])
-            j, s, p, ref, s_free = fire(take(self._level), take(end), take(self._ref), take(self.threshold_on),
+            start = take(self._level)
+            if self._leak is not None:
+                start.add_(take(self._leak), alpha=leak_t0)
+            j, s, p, ref, s_free = fire(start, take(end), take(self._ref), take(self.threshold_on),
                                         take(self.threshold_off), s_free, cfg.refractory_period / dt, noise)
             self._ref.index_copy_(0, idx, ref)
             if s_free is not None:
                 self._blind_until.index_copy_(0, idx, s_free * dt + t0)
             if len(j):
                 events = self._events(idx, j, s, p, t0, dt)
-        if drift is not None:
-            self._ref.sub_(drift)  # carry the reference to the new frame's time
+        if self._leak is not None and t - self._leak_since > 1.0:  # keep the values small (float32)
+            self._ref.sub_(self._leak, alpha=t - self._leak_since)
+            self._leak_since = t
         self._level = signal
         self._t = t
         return events
