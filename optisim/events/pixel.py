@@ -126,6 +126,7 @@ class EventEmulator:
     # -----------------------------------------------------------------------------
     # Streaming interface
 
+    @torch.inference_mode()  # events are not differentiated: skip autograd bookkeeping
     def reset(self, first_frame, t0: float, seed: int | None = None) -> None:
         """Start a sequence: every pixel memorises the log intensity of ``first_frame``.
 
@@ -151,6 +152,7 @@ class EventEmulator:
             self._blind_until = torch.full_like(self._ref, -math.inf, dtype=torch.float64)
         self._t = self._leak_since = float(t0)  # leak counted from here
 
+    @torch.inference_mode()
     def feed(self, frame, t: float) -> Events:
         """Advance to the frame at time ``t`` (seconds); returns the events of (t_prev, t].
 
