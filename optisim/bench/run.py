@@ -62,7 +62,7 @@ class BenchSettings:
         """A CPU-sized run: fewer PSFs, small datasets, the quick network."""
         return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, psf_spp=32,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=12",
-                               "bank.phases=1", "bank.sharp_spp=8", "bank.psf_spp=32"),
+                               "bank.phases=4", "bank.sharp_spp=8", "bank.psf_spp=32"),
                    train_config="quick", train_config_sets=("epochs=12",),
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]",
                               "render.spp=32"))

@@ -117,8 +117,9 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
 
     cfg = recipe.bank
     camera = camera_for(recipe)
-    render_seed, emulator_seed, phase = seeds(cfg.seed, entry.speed, entry.depth + 1, entry.phase)
-    start = window_start(recipe, phase, cfg.phase_span)
+    render_seed, emulator_seed, jitter, rng = seeds(cfg.seed, entry.speed, entry.depth + 1, entry.phase)
+    # one phase in each of cfg.phases equal parts of the period (stratified)
+    start = window_start(recipe, (entry.phase + jitter) / cfg.phases, cfg.phase_span)
     if entry.depth == BACKGROUND:
         return noise_frame(recipe, camera, emulator_seed, start)
     depth = float(cfg.depths[entry.depth])
@@ -132,7 +133,8 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
         mask = None
     else:
         mask = aperture.raster(render.mask_resolution)
-    renderer = scene_renderer(wall_scene(depth, cfg.albedo), camera, mask, recipe.projector, render, recipe.rig,
+    albedo = float(rng.uniform(*cfg.albedo))
+    renderer = scene_renderer(wall_scene(depth, albedo), camera, mask, recipe.projector, render, recipe.rig,
                               trajectory, start)
     sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
     frames = ((f.t, f.image) for f in sequence.frames())

@@ -17,11 +17,12 @@ from ..motion import Trajectory, scaled
 from .recipe import Recipe
 
 
-def seeds(*key: int) -> tuple[int, int, float]:
-    """Render seed, emulator seed and a uniform number (the motion phase) for a key."""
+def seeds(*key: int) -> tuple[int, int, float, np.random.Generator]:
+    """Render seed, emulator seed, a uniform number (for the motion phase) and a
+    generator for anything else, all drawn from ``key``."""
     rng = np.random.default_rng(np.random.SeedSequence(list(key)))
     render_seed, emulator_seed = (int(s) for s in rng.integers(0, 2**31 - 1, size=2))
-    return render_seed, emulator_seed, float(rng.uniform())
+    return render_seed, emulator_seed, float(rng.uniform()), rng
 
 
 def camera_for(recipe: Recipe) -> CameraConfig:

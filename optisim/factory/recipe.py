@@ -48,8 +48,10 @@ class BankConfig:
     depth_count: int = 24
     """Number of wall depths, spaced evenly in 1/Z: Eq. 1's blur and the projector's
     parallax are both linear in 1/Z, so every step changes them by the same amount."""
-    phases: int = 3
-    """Motion phases (window start times) rendered per depth; samples draw one."""
+    phases: int = 4
+    """Motion phases (window start times) rendered per depth, one in each of as many
+    equal parts of the motion's period: the servo's speed varies over its swing, and so
+    does the number of events; samples draw one."""
     phase_span: float = -1.0
     """Window starts are drawn from [sequence.start, sequence.start + phase_span]
     seconds; -1 means one period of a servo motion (0 for other motions)."""
@@ -65,8 +67,9 @@ class BankConfig:
     """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer."""
     psf_spp: int = 64
     """Light paths per pixel of the PSFs of the convolution renderer."""
-    albedo: float = 0.6
-    """Near-infrared reflectance of the bank's wall."""
+    albedo: tuple[float, float] = (0.3, 0.6)
+    """Range of the wall's near-infrared reflectance; each bank frame draws one (real
+    surfaces differ, and the event count depends on the dots' brightness)."""
     seed: int = 0
     """Seed of the bank's renders and sensor noise (not the dataset's seed, so that
     datasets with other seeds share the bank)."""
@@ -80,7 +83,7 @@ class BankConfig:
         require(len(self.speed_factors) >= 1 and all(k > 0 for k in self.speed_factors), "speed_factors",
                 f"must be positive numbers, got {self.speed_factors}")
         require(self.sharp_spp >= 1 and self.psf_spp >= 1, "sharp_spp", "samples per pixel must be >= 1")
-        require(0 < self.albedo <= 1, "albedo", f"must be in (0, 1], got {self.albedo}")
+        require(0 < self.albedo[0] <= self.albedo[1] <= 1, "albedo", f"must be 0 < low <= high <= 1, got {self.albedo}")
 
     @property
     def depths(self) -> np.ndarray:

@@ -41,7 +41,7 @@ def render_sample(recipe: Recipe, index: int) -> tuple[np.ndarray, np.ndarray, n
     from ..render.sequence import SequenceRenderer
 
     seed = int(np.random.SeedSequence([recipe.seed, 3, index]).generate_state(1)[0])
-    render_seed, emulator_seed, phase = seeds(recipe.seed, 3, index)
+    render_seed, emulator_seed, phase, _ = seeds(recipe.seed, 3, index)
     scene, distance = sample_scene(recipe, index, seed % (2**31))
     camera = camera_for(recipe)
     start = window_start(recipe, phase, recipe.bank.phase_span)
