@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-ORDER = 60
+ORDER = 70
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-ORDER = 40
+ORDER = 30
 
 
 def register(sub: argparse._SubParsersAction) -> None:

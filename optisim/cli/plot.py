@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-ORDER = 80
+ORDER = 15
 
 
 def register(sub: argparse._SubParsersAction) -> None:
