@@ -137,6 +137,21 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
     raise TypeError(f"unsupported config type {tp!r} for {key}")
 
 
+def pop_tag(data: Any, tag: str, choices: Mapping[str, Any], where: str, what: str) -> tuple[Any, dict]:
+    """Split a tagged table (``kind = "servo"``, ``type = "box"``) into its choice and the rest.
+
+    Returns the registry entry for the tag and a copy of the table without it.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where.rstrip('.') or what}: expected a table, got {_describe(data)}")
+    table = dict(data)
+    value = table.pop(tag, None)
+    if value not in choices:
+        got = "missing" if value is None else f"got {value!r}"
+        raise ConfigError(f"{where}{tag}: must be one of {', '.join(map(repr, choices))} ({got})")
+    return choices[value], table
+
+
 def to_dict(obj: Any) -> Any:
     """Plain TOML/JSON-able form of a config (tuples become lists, paths strings)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
@@ -148,6 +163,22 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     return obj
+
+
+def library_file(name_or_path: str | Path, folder: Path, what: str) -> Path:
+    """A file of one of the repository's libraries (``scenes/``, ``dataset/``, ``train/``).
+
+    A bare name (``wall``) means ``folder/wall.toml``; anything with a suffix or a
+    directory part, or an existing file, is taken as a path.
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or len(path.parts) > 1 or path.exists():
+        return path
+    builtin = folder / f"{path.name}.toml"
+    if builtin.is_file():
+        return builtin
+    known = ", ".join(sorted(p.stem for p in folder.glob("*.toml"))) or "none found"
+    raise OptisimError(f"{what} {str(name_or_path)!r}: not a built-in {what} ({known}) or a .toml file")
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
-from .config import apply_overrides, build, load_toml, require
+from .config import apply_overrides, build, load_toml, pop_tag, require
 from .errors import ConfigError, OptisimError
 
 Vec3 = tuple[float, float, float]
@@ -202,14 +202,8 @@ class Trajectory:
     def from_dict(cls, data: Any, where: str = "") -> Trajectory:
         """Build the trajectory named by the table's ``kind`` ("servo", "linear",
         "keyframes" or "scaled")."""
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where.rstrip('.') or 'motion'}: expected a table")
-        table = dict(data)
-        kind = table.pop("kind", None)
-        if kind not in TRAJECTORIES:
-            got = "missing" if kind is None else f"got {kind!r}"
-            raise ConfigError(f"{where}kind: must be one of {', '.join(map(repr, TRAJECTORIES))} ({got})")
-        return build(TRAJECTORIES[kind], table, where)
+        cls, table = pop_tag(data, "kind", TRAJECTORIES, where, "motion")
+        return build(cls, table, where)
 
     def poses(self, times: ArrayLike) -> Pose:
         """Rig poses at ``times`` (seconds, any shape): a Pose batch of that shape."""

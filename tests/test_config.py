@@ -93,3 +93,26 @@ def test_load_toml_errors_are_one_line(tmp_path):
     bad.write_text("a = = 1\n")
     with pytest.raises(OptisimError, match="invalid TOML"):
         load_toml(bad)
+
+
+def test_library_files_resolve_names_and_paths(tmp_path):
+    from optisim.config import library_file
+
+    folder = tmp_path / "lib"
+    folder.mkdir()
+    (folder / "wall.toml").write_text("")
+    assert library_file("wall", folder, "scene") == folder / "wall.toml"
+    assert library_file(tmp_path / "x.toml", folder, "scene") == tmp_path / "x.toml"
+    with pytest.raises(OptisimError, match="not a built-in scene \\(wall\\)"):
+        library_file("hall", folder, "scene")
+
+
+def test_tagged_tables_name_the_tag():
+    from optisim.config import pop_tag
+
+    cls, rest = pop_tag({"kind": "b", "x": 1}, "kind", {"a": int, "b": float}, "motion.", "motion")
+    assert cls is float and rest == {"x": 1}
+    with pytest.raises(ConfigError, match="motion.kind: must be one of 'a', 'b' \\(missing\\)"):
+        pop_tag({}, "kind", {"a": int, "b": float}, "motion.", "motion")
+    with pytest.raises(ConfigError, match="got 'c'"):
+        pop_tag({"kind": "c"}, "kind", {"a": int}, "", "motion")

@@ -142,22 +142,13 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         build_dataset(train_recipe, work / "train", pool, resume=True, **quiet)
         eval_recipe = load_recipe(settings.eval_recipe, [*common, *settings.eval_sets])
         build_dataset(eval_recipe, work / "benchmark", pool, resume=True, **quiet)
-    config = load_train_config(train_config_path(settings.train_config), list(settings.train_config_sets))
+    config = load_train_config(settings.train_config, list(settings.train_config_sets))
     if (work / "run").exists():
         shutil.rmtree(work / "run")  # a partial run from an interrupted benchmark
     run = train_model(config, work / "train", work / "run", progress=progress)
     metrics = evaluate(run, work / "benchmark", work / "eval", progress=progress)
     return {key: metrics[key] for key in ("l1_m", "relative_error_pct", "rmse_m", "baseline_l1_m",
                                           "by_object_distance", "by_depth") if key in metrics}
-
-
-def train_config_path(name: str) -> Path:
-    path = Path(name)
-    if path.suffix == ".toml" or len(path.parts) > 1:
-        return path
-    from ..factory.recipe import RECIPES_DIR
-
-    return RECIPES_DIR.parent / "train" / f"{name}.toml"
 
 
 def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_dir: str, executor=None,

@@ -23,8 +23,8 @@ import numpy as np
 import optisim
 
 from .. import __version__
-from ..config import CameraConfig, apply_overrides, from_dict, load_toml, require, to_dict
-from ..errors import ConfigError, OptisimError
+from ..config import CameraConfig, apply_overrides, from_dict, library_file, load_toml, require, to_dict
+from ..errors import ConfigError
 from ..events import EmulatorConfig
 from ..events.frames import REPRESENTATIONS, channels
 from ..io import stable_hash
@@ -240,17 +240,6 @@ class Recipe:
         return channels(self.representation, self.bins)
 
 
-def recipe_path(name_or_path: str | Path) -> Path:
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or len(path.parts) > 1 or path.exists():
-        return path
-    builtin = RECIPES_DIR / f"{path.name}.toml"
-    if builtin.is_file():
-        return builtin
-    known = ", ".join(sorted(p.stem for p in RECIPES_DIR.glob("*.toml")))
-    raise OptisimError(f"recipe {str(name_or_path)!r}: not a built-in recipe ({known}) or a .toml file")
-
-
 def load_recipe(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
     """Read a recipe (a built-in name or a TOML file), apply ``--set`` overrides, validate.
 
@@ -258,7 +247,7 @@ def load_recipe(name_or_path: str | Path, overrides: list[str] | tuple[str, ...]
     """
     from ..apertures import load_aperture
 
-    path = recipe_path(name_or_path)
+    path = library_file(name_or_path, RECIPES_DIR, "recipe")
     table = apply_overrides(load_toml(path), list(overrides))
     table.setdefault("name", path.stem)
     try:

@@ -12,7 +12,7 @@ import dataclasses
 from pathlib import Path
 from typing import Literal
 
-from ..config import apply_overrides, from_dict, load_toml, require, to_dict
+from ..config import apply_overrides, from_dict, library_file, load_toml, require, to_dict
 from ..factory.dataset import AugmentConfig
 from ..io import stable_hash
 
@@ -134,6 +134,12 @@ class TrainConfig:
         return stable_hash(to_dict(self))
 
 
+#: The repository's training recipes; a bare name like "quick" means one of these.
+TRAIN_DIR = Path(__file__).resolve().parents[2] / "train"
+
+
 def load_train_config(path: str | Path, overrides: list[str] | None = None) -> TrainConfig:
-    """Read a training recipe TOML, apply ``--set key=value`` overrides, and check it."""
-    return from_dict(TrainConfig, apply_overrides(load_toml(path), overrides or []))
+    """Read a training recipe (a built-in name or a TOML file), apply ``--set key=value``
+    overrides, and check it."""
+    return from_dict(TrainConfig, apply_overrides(load_toml(library_file(path, TRAIN_DIR, "training recipe")),
+                                                  overrides or []))

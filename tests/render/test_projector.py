@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from optisim.config import CameraConfig, SensorConfig
+from optisim.config import CameraConfig
 from optisim.errors import ConfigError
 from optisim.motion import Rig
 from optisim.render.frame import RenderConfig, scene_renderer

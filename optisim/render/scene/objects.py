@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
-from ...config import build, require
+from ...config import build, pop_tag, require
 from ...errors import ConfigError
 from ...motion import Pose, rotation_about, rotation_from_euler
 from .texture import TextureConfig
@@ -368,13 +367,7 @@ def object_from_dict(data: Any, where: str, base_dir: Path | None = None) -> Sce
         where: dotted prefix for errors, e.g. ``"objects.box."``.
         base_dir: folder that relative mesh paths are relative to.
     """
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where.rstrip('.')}: expected a table, got {type(data).__name__}")
-    table = dict(data)
-    kind = table.pop("type", None)
-    if kind not in OBJECT_TYPES:
-        got = "missing" if kind is None else f"got {kind!r}"
-        raise ConfigError(f"{where}type: must be one of {', '.join(map(repr, OBJECT_TYPES))} ({got})")
-    if kind == "mesh" and isinstance(table.get("file"), str) and base_dir is not None:
+    cls, table = pop_tag(data, "type", OBJECT_TYPES, where, "object")
+    if cls is Mesh and isinstance(table.get("file"), str) and base_dir is not None:
         table["file"] = str(base_dir / table["file"])
-    return build(OBJECT_TYPES[kind], table, where)
+    return build(cls, table, where)

@@ -24,7 +24,7 @@ import numpy as np
 
 import optisim
 
-from ...config import apply_overrides, from_dict, load_toml
+from ...config import apply_overrides, from_dict, library_file, load_toml
 from ...errors import ConfigError, OptisimError
 from .layouts import ClutterConfig, CorridorConfig, generate_clutter, generate_corridor
 from .objects import SceneObject, object_from_dict
@@ -127,15 +127,7 @@ def builtin_scenes() -> list[str]:
 
 def scene_path(name_or_path: str | Path) -> Path:
     """The file for a built-in scene name or a path to a TOML file."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or len(path.parts) > 1 or path.exists():
-        return path
-    builtin = SCENES_DIR / f"{path.name}.toml"
-    if builtin.is_file():
-        return builtin
-    raise OptisimError(
-        f"scene {str(name_or_path)!r}: not a built-in scene ({', '.join(builtin_scenes()) or 'none found'}) or a .toml file"
-    )
+    return library_file(name_or_path, SCENES_DIR, "scene")
 
 
 def load_scene(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scene:
