@@ -63,12 +63,19 @@ if [ ! -x .venv/bin/python ]; then
         "$python" -m venv .venv
     fi
 fi
-pip=(.venv/bin/python -m pip -q --disable-pip-version-check)
+log=.venv/setup.log
+pip() {  # pip's own chatter goes to the log; its tail is shown if it fails
+    if ! .venv/bin/python -m pip -q --disable-pip-version-check "$@" >>"$log" 2>&1; then
+        tail -n 30 "$log" >&2
+        echo "setup.sh: pip install failed (full log: $log)" >&2
+        exit 1
+    fi
+}
 
 # torch first, pinned to the CPU build, so no later requirement pulls a CUDA build.
 if ! .venv/bin/python -c 'import torch' 2>/dev/null; then
     say "installing torch==2.13.0 (CPU)"
-    "${pip[@]}" install torch==2.13.0
+    pip install torch==2.13.0
 fi
 
 extras="."
@@ -85,7 +92,7 @@ else
 fi
 if [ "$up_to_date" -eq 0 ] || ! .venv/bin/python -c 'import optisim' 2>/dev/null; then
     say "installing optisim$([ "$want_test" -eq 1 ] && echo ' with test extras')"
-    "${pip[@]}" install -e "$extras"
+    pip install -e "$extras"
     echo "$key" >"$stamp"
 else
     say "optisim already installed"

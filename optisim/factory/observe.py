@@ -6,7 +6,6 @@ rendered frames stream straight into the emulator, never all in memory.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterable
 
 import numpy as np
@@ -71,6 +70,3 @@ def noise_frame(recipe: Recipe, camera: CameraConfig, emulator_seed: int, t_star
     times = t_start + np.linspace(0.0, recipe.sequence.window, steps + 1)
     return events_to_frame(((float(t), dark) for t in times), recipe, height, width, emulator_seed, t_start)
 
-
-def with_window(recipe: Recipe, start: float) -> Recipe:
-    return dataclasses.replace(recipe, sequence=dataclasses.replace(recipe.sequence, start=start))
