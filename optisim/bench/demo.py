@@ -58,7 +58,7 @@ def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> Path:
     learned = result["learned"]
     notes = [f"W aperture at Z_f = {FOCUS} m: composed planar-wall training set of the factory, the quick network, "
              "evaluated on the box obstacle rendered end to end.",
-             f"L1 {100 * learned['l1_m']:.1f} cm ({learned['relative_error_pct']:.1f} %), against "
+             f"L1 {100 * learned['l1_m']:.1f} cm ({learned['l1_pct_of_range']:.1f} % of the range), against "
              f"{100 * learned['baseline_l1_m']:.1f} cm for predicting the mean training depth everywhere."]
     return write_report([result], out, title="optisim demo", notes=notes,
                         extra_figures=[p for p in extra if p.is_file()])["html"]

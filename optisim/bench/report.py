@@ -153,7 +153,7 @@ def summary_rows(results: list[dict]) -> list[dict]:
             "aperture": r["aperture"],
             "focus_m": r["focus_distance"],
             "l1_cm": round(100 * learned["l1_m"], 2) if "l1_m" in learned else "",
-            "error_pct": round(learned["relative_error_pct"], 2) if "relative_error_pct" in learned else "",
+            "error_pct": round(learned["l1_pct_of_range"], 2) if "l1_pct_of_range" in learned else "",
             "baseline_l1_cm": round(100 * learned["baseline_l1_m"], 2) if "baseline_l1_m" in learned else "",
             "discriminability_mean": round(r["criteria"]["discriminability_mean"], 2),
             "wiener_error_mean": float(f"{r['criteria']['wiener_error_mean']:.4g}"),
@@ -174,7 +174,7 @@ def summary_rows(results: list[dict]) -> list[dict]:
 
 
 COLUMNS = [("rank", "rank"), ("aperture", "aperture"), ("focus_m", "Z_f (m)"), ("l1_cm", "L1 (cm)"),
-           ("error_pct", "error (%)"), ("baseline_l1_cm", "mean-depth L1 (cm)"),
+           ("error_pct", "error (% of range)"), ("baseline_l1_cm", "mean-depth L1 (cm)"),
            ("discriminability_mean", "KL discriminability"), ("wiener_error_mean", "Wiener error"),
            ("mtf_near_zero_pct", "MTF near zero (%)"), ("open_area_mm2", "open area (mm^2)"),
            ("light_f_number", "light f-number"), ("printable", "printable")]

@@ -147,7 +147,7 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         shutil.rmtree(work / "run")  # a partial run from an interrupted benchmark
     run = train_model(config, work / "train", work / "run", progress=progress)
     metrics = evaluate(run, work / "benchmark", work / "eval", progress=progress)
-    return {key: metrics[key] for key in ("l1_m", "relative_error_pct", "rmse_m", "baseline_l1_m",
+    return {key: metrics[key] for key in ("l1_m", "l1_pct_of_range", "relative_error_pct", "rmse_m", "baseline_l1_m",
                                           "by_object_distance", "by_depth") if key in metrics}
 
 

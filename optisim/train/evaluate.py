@@ -45,7 +45,9 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         progress: show a progress bar.
 
     Returns:
-        The contents of ``metrics.json``: top-level ``l1_m``, ``relative_error_pct``,
+        The contents of ``metrics.json``: top-level ``l1_m``, ``relative_error_pct``
+        (100 sum |error| / sum depth), ``l1_pct_of_range`` (the paper's % error: L1 over
+        ``depth_range_m``, the farthest benchmark object or depth bin),
         ``rmse_m``, ``abs_rel``, ``delta_1_25``, ``pixels``, ``baseline_l1_m``, and lists
         ``by_depth`` and ``by_object_distance`` of the same per bin or distance.
     """
@@ -90,6 +92,8 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
     rows = bin_table(by_bin)
     for row, k in zip(rows, sorted(by_bin)):
         row["baseline_l1_m"] = base_bin[k].summary()["l1_m"]
+    # the paper's "% error" is the L1 over the benchmark's depth range (7 cm / 2.5 m = 2.8 %)
+    depth_range = max(by_object) if by_object else max(row["depth_hi_m"] for row in rows)
     metrics: dict[str, Any] = {
         "format": METRICS_FORMAT,
         "run": str(Path(run_dir).resolve()),
@@ -100,6 +104,8 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         "samples": len(dataset),
         **overall.summary(),
         "baseline_l1_m": baseline.summary()["l1_m"],
+        "depth_range_m": depth_range,
+        "l1_pct_of_range": 100 * overall.summary()["l1_m"] / depth_range,
         "mean_train_depth_m": mean_depth,
         "bin_width_m": BIN_WIDTH,
         "by_depth": rows,

@@ -53,6 +53,9 @@ def test_metrics_match_a_direct_computation(run_and_data, tmp_path):
     assert m["l1_m"] == pytest.approx(np.abs(p - g).mean(), rel=1e-5)
     assert m["rmse_m"] == pytest.approx(np.sqrt(((p - g) ** 2).mean()), rel=1e-5)
     assert m["baseline_l1_m"] == pytest.approx(np.abs(mean_depth - g).mean(), rel=1e-9)
+    # the paper's "% error": L1 over the benchmark's range (its farthest object)
+    assert m["depth_range_m"] == max(DISTANCES)
+    assert m["l1_pct_of_range"] == pytest.approx(100 * m["l1_m"] / max(DISTANCES))
     assert m["mean_train_depth_m"] == mean_depth
     # the box stands at one distance per sample: per-distance rows hold exactly its pixels
     assert [r["object_distance_m"] for r in m["by_object_distance"]] == DISTANCES
