@@ -167,7 +167,7 @@ def test_split_is_a_disjoint_stable_hold_out(dataset_dir):
     assert split_mask(20000, "val", 0.3).mean() == pytest.approx(0.3, abs=0.02)
 
 
-def one_line_error(make, fragment: str) -> None:
+def assert_raises_one_line(make, fragment: str) -> None:
     with pytest.raises(OptisimError) as err:
         make()
     assert fragment in str(err.value) and "\n" not in str(err.value)
@@ -175,19 +175,19 @@ def one_line_error(make, fragment: str) -> None:
 
 def test_bad_inputs_are_one_line_errors(tmp_path, dataset_dir):
     root, _ = dataset_dir
-    one_line_error(lambda: EventDepthDataset(tmp_path / "nope"), "no such dataset directory")
-    one_line_error(lambda: EventDepthDataset(tmp_path), "no manifest.json")
-    one_line_error(lambda: EventDepthDataset(root, crop=(H + 1, W)), "does not fit")
-    one_line_error(lambda: EventDepthDataset(root, split="test"), "split must be")
+    assert_raises_one_line(lambda: EventDepthDataset(tmp_path / "nope"), "no such dataset directory")
+    assert_raises_one_line(lambda: EventDepthDataset(tmp_path), "no manifest.json")
+    assert_raises_one_line(lambda: EventDepthDataset(root, crop=(H + 1, W)), "does not fit")
+    assert_raises_one_line(lambda: EventDepthDataset(root, split="test"), "split must be")
     (root / "shard-00001.h5").rename(tmp_path / "moved.h5")
-    one_line_error(lambda: EventDepthDataset(root), "shard-00001.h5: shard listed in the manifest is missing")
+    assert_raises_one_line(lambda: EventDepthDataset(root), "shard-00001.h5: shard listed in the manifest is missing")
     manifest = json.loads((root / "manifest.json").read_text())
     (root / "manifest.json").write_text(json.dumps({**manifest, "complete": False}))
-    one_line_error(lambda: EventDepthDataset(root), "the build is incomplete")
+    assert_raises_one_line(lambda: EventDepthDataset(root), "the build is incomplete")
     (root / "manifest.json").write_text('{"format": "something-else"}')
-    one_line_error(lambda: EventDepthDataset(root), "not an optisim dataset manifest")
+    assert_raises_one_line(lambda: EventDepthDataset(root), "not an optisim dataset manifest")
     (root / "manifest.json").write_text("{not json")
-    one_line_error(lambda: EventDepthDataset(root), "not valid JSON")
+    assert_raises_one_line(lambda: EventDepthDataset(root), "not valid JSON")
 
 
 def test_a_shard_shorter_than_its_manifest_entry_is_named(dataset_dir):
@@ -196,4 +196,4 @@ def test_a_shard_shorter_than_its_manifest_entry_is_named(dataset_dir):
     manifest["shards"][1]["samples"] = 4  # the file holds 3
     (root / "manifest.json").write_text(json.dumps(manifest))
     ds = EventDepthDataset(root)
-    one_line_error(lambda: ds[6], "shard-00001.h5: holds 3 samples, the manifest lists 4")
+    assert_raises_one_line(lambda: ds[6], "shard-00001.h5: holds 3 samples, the manifest lists 4")
