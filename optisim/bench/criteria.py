@@ -5,9 +5,10 @@ image prior is the 1/f law of Field (1987): amplitude falling as 1/|nu|, power a
 1/|nu|^2, normalised to unit mean power; ``noise`` is the sensor noise's standard
 deviation relative to the image's.
 
-* :func:`blur_size` and :func:`blur_sensitivity_measured`: the PSF's size (twice its RMS
-  radius, which for a disc is its diameter / sqrt(2)) and its rate of change with
-  depth, the measured counterparts of Eq. 1 and Eq. 7.
+* :func:`blur_size` and :func:`blur_sensitivity_measured`: the PSF's size (the diameter
+  of the uniform disc with the same second moment, sqrt(8 E[r^2]): exactly Eq. 1's s for
+  the open mask) and its rate of change with depth, the measured counterparts of Eq. 1
+  and Eq. 7.
 * :func:`discriminability`: Levin, Fergus, Durand & Freeman (SIGGRAPH 2007): under a
   Gaussian 1/f prior, the blurred image y = k * x + n is Gaussian with spectrum
   |K|^2 P + noise^2; the symmetric Kullback-Leibler divergence between the image
@@ -45,13 +46,14 @@ def transfer(psf: np.ndarray) -> np.ndarray:
 
 
 def blur_size(psf: np.ndarray) -> float:
-    """Twice the RMS radius of the PSF about its centroid, pixels."""
+    """Diameter of the uniform disc with the PSF's second moment about its centroid,
+    sqrt(8 E[r^2]), pixels."""
     psf = np.asarray(psf, dtype=np.float64)
     p = psf / psf.sum()
     h, w = psf.shape
     y, x = np.mgrid[0:h, 0:w]
     cy, cx = (p * y).sum(), (p * x).sum()
-    return float(2 * np.sqrt((p * ((y - cy) ** 2 + (x - cx) ** 2)).sum()))
+    return float(np.sqrt(8 * (p * ((y - cy) ** 2 + (x - cx) ** 2)).sum()))
 
 
 def blur_sensitivity_measured(depths: np.ndarray, sizes: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ def psf_montage(results: list[dict], out: Path, aperture: str, max_columns: int 
     for i, r in enumerate(rows):
         psfs = np.load(Path(r["_dir"]) / "psfs.npz")["psfs"]
         c = psfs.shape[-1] // 2
-        half = max(8, int(np.ceil(max(r["criteria"]["blur_size_px"]) * 0.9)))
+        half = max(8, int(np.ceil(0.6 * max(r["criteria"]["blur_size_px"]))) + 2)
         for j, k in enumerate(columns):
             ax = axes[i, j]
             patch = psfs[k, max(c - half, 0):c + half + 1, max(c - half, 0):c + half + 1]
@@ -113,7 +113,7 @@ def blur_sensitivity(results: list[dict], out: Path) -> Path:
         ax.set_title(f"Z_f = {focus:g} m", fontsize=10)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    fig.suptitle("Blur sensitivity: PSF size (2 x RMS radius) vs Eq. 7", fontsize=10)
+    fig.suptitle("Blur sensitivity: PSF size (equal-moment disc diameter) vs Eq. 7", fontsize=10)
     fig.tight_layout()
     path = out / "blur_sensitivity.png"
     _save(fig, path)

@@ -58,7 +58,7 @@ def test_wiener_error_grows_with_blur_and_noise():
 def test_blur_size_of_a_disc():
     # E[r^2] of a uniform disc of diameter s is s^2 / 8 (+ 1/6 px^2 from the pixels)
     for s in (10.0, 24.0):
-        assert criteria.blur_size(disc_psf(s)) == pytest.approx(2 * np.sqrt(s * s / 8 + 1 / 6), rel=0.01)
+        assert criteria.blur_size(disc_psf(s)) == pytest.approx(np.sqrt(s * s + 8 / 6), rel=0.01)
     depths = np.array([1.0, 2.0, 3.0])
     assert np.allclose(criteria.blur_sensitivity_measured(depths, 2 * depths), 2.0)
 
