@@ -43,14 +43,14 @@ def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> Path:
     aperture = load_aperture(APERTURE)
     camera = CameraConfig.preset("full", focus_distance=FOCUS)
     depths = settings.depths
-    print(f"1/4 PSF bank of {APERTURE} at Z_f = {FOCUS} m")
+    print(f"1/3 PSF bank of {APERTURE} at Z_f = {FOCUS} m")
     with progress(total=len(depths), desc="PSF bank", unit="psf") as bar:
         build_psf_bank(aperture, camera, depths, out / "psf_bank", size=settings.psf_size, spp=settings.psf_spp,
                        on_depth=bar.update)
-    print("2/4 event-frame bank, composed training set and rendered box benchmark; 3/4 training; evaluation")
+    print("2/3 event-frame bank, composed training set, rendered box benchmark, training, evaluation")
     result = run_config(settings, APERTURE, FOCUS, str(out), executor=LocalExecutor(workers), progress=True)
     work = Path(result["_dir"])
-    print("4/4 report")
+    print("3/3 report")
     show_dataset(work / "train", out / "training_samples.png", count=4)
     show_dataset(work / "benchmark", out / "benchmark_samples.png", count=3)
     extra = [out / "psf_bank" / "contact_sheet.png", out / "training_samples.png", out / "benchmark_samples.png",
