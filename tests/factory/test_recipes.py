@@ -55,3 +55,24 @@ def test_every_recipe_field_is_documented_in_the_readme():
     readme = (REPO / "dataset" / "README.md").read_text()
     missing = [name for name in sorted(all_fields(Recipe)) if f"`{name}`" not in readme]
     assert not missing, f"dataset/README.md does not document: {missing}"
+
+
+def readme_default(value) -> str:
+    """A default as the field tables of dataset/README.md write it."""
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, tuple):
+        return "[" + ", ".join(readme_default(v) for v in value) + "]"
+    return repr(value)
+
+
+def test_readme_defaults_are_the_dataclass_defaults():
+    from optisim.factory.recipe import AugmentConfig, LayoutConfig, ScenesConfig
+
+    readme = (REPO / "dataset" / "README.md").read_text()
+    stale = []
+    for cls in (BankConfig, LayoutConfig, AugmentConfig, ScenesConfig):
+        for f in dataclasses.fields(cls):
+            if f"| `{f.name}` | `{readme_default(f.default)}` |" not in readme:
+                stale.append(f"{cls.__name__}.{f.name}")
+    assert not stale, f"dataset/README.md shows other defaults for: {stale}"
