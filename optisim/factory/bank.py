@@ -30,7 +30,7 @@ from ..io import atomic_path, stable_hash
 from .observe import camera_for, events_to_frame, noise_frame, seeds, trajectory_for, window_start
 from .recipe import Recipe
 
-FORMAT = "optisim-bank/1"
+FORMAT = "optisim-bank/2"  # 2: one window start per phase, shared by all depths
 BACKGROUND = -1  # the depth index of an entry that stands for the blank background
 
 
@@ -109,6 +109,18 @@ def wall_scene(depth: float, albedo: float):
         "type": "plane", "distance": depth, "size": size, "albedo": albedo}}})
 
 
+PHASE_KEY = 2**31 - 1  # seeds the phases apart from every (depth + 1) index
+
+
+def phase_start(recipe: Recipe, speed: int, phase: int) -> float:
+    """Window start of a phase: one in each of ``phases`` equal parts of the period
+    (stratified), the same for every depth and the background, so that a composed
+    sample, which draws one phase for all its depths, is one window of one motion."""
+    cfg = recipe.bank
+    _, _, jitter, _ = seeds(cfg.seed, speed, PHASE_KEY, phase)
+    return window_start(recipe, (phase + jitter) / cfg.phases, cfg.phase_span)
+
+
 def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     """The (C, H, W) event frame of one bank entry (a pure function of recipe and entry)."""
     from ..apertures import load_aperture
@@ -117,9 +129,8 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
 
     cfg = recipe.bank
     camera = camera_for(recipe)
-    render_seed, emulator_seed, jitter, rng = seeds(cfg.seed, entry.speed, entry.depth + 1, entry.phase)
-    # one phase in each of cfg.phases equal parts of the period (stratified)
-    start = window_start(recipe, (entry.phase + jitter) / cfg.phases, cfg.phase_span)
+    render_seed, emulator_seed, _, rng = seeds(cfg.seed, entry.speed, entry.depth + 1, entry.phase)
+    start = phase_start(recipe, entry.speed, entry.phase)
     if entry.depth == BACKGROUND:
         return noise_frame(recipe, camera, emulator_seed, start)
     depth = float(cfg.depths[entry.depth])

@@ -1,0 +1,47 @@
+"""The bank's motion phases: a composed sample draws one phase for all its depths, so
+every depth of a phase (and the background) must be seen over the same window."""
+
+from __future__ import annotations
+
+from optisim.factory import bank
+from optisim.factory.recipe import load_recipe
+
+
+class _NoFrames:
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def frames(self):
+        return iter(())
+
+
+def window_starts(monkeypatch, recipe) -> dict[int, set[float]]:
+    """The window start each bank entry is rendered over, by phase (nothing rendered)."""
+    import optisim.render.frame as frame_module
+    import optisim.render.sequence as sequence_module
+
+    monkeypatch.setattr(bank, "events_to_frame", lambda frames, recipe, h, w, seed, start: start)
+    monkeypatch.setattr(bank, "noise_frame", lambda recipe, camera, seed, start: start)
+    monkeypatch.setattr(bank, "wall_psf", lambda *args: None)
+    monkeypatch.setattr(frame_module, "scene_renderer", lambda *args: None)
+    monkeypatch.setattr(sequence_module, "SequenceRenderer", _NoFrames)
+    starts: dict[int, set[float]] = {}
+    for entry in bank.bank_entries(recipe):
+        starts.setdefault(entry.phase, set()).add(bank.render_entry(recipe, entry))
+    return starts
+
+
+def test_every_depth_of_a_phase_shares_one_window(monkeypatch):
+    recipe = load_recipe("quick", ["bank.phases=5", "bank.depth_count=4"])
+    starts = window_starts(monkeypatch, recipe)
+    assert sorted(starts) == list(range(5))
+    assert all(len(s) == 1 for s in starts.values()), starts
+
+
+def test_phases_are_stratified_over_the_servo_period(monkeypatch):
+    recipe = load_recipe("quick", ["bank.phases=6", "bank.depth_count=2"])
+    period = 1.0 / recipe.motion.frequency
+    starts = window_starts(monkeypatch, recipe)
+    for phase, (start,) in starts.items():
+        offset = (start - recipe.sequence.start) / period
+        assert phase / 6 <= offset < (phase + 1) / 6, (phase, offset)
