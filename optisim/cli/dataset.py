@@ -20,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--executor", choices=["local", "ray"], default="local", help="local process pool or Ray")
     b.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     b.add_argument("--resume", action="store_true", help="skip shards already complete and verified")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a recipe field (dotted TOML key), repeatable")
     b.set_defaults(func=run_build)
@@ -43,7 +44,7 @@ def run_build(args: argparse.Namespace) -> int:
     recipe = load_recipe(args.recipe, args.sets)
     gpus = 1.0 if args.executor == "ray" and recipe.render.variant in ("cuda", "cuda_ad_mono") else 0.0
     with make_executor(args.executor, args.workers, args.address, gpus) as executor:
-        meta = build_dataset(recipe, args.out, executor, resume=args.resume)
+        meta = build_dataset(recipe, args.out, executor, resume=args.resume, progress=not args.no_progress)
     print(f"wrote {meta['samples']} samples in {len(meta['shards'])} shards to {args.out}")
     return 0
 

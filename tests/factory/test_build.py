@@ -244,3 +244,13 @@ def test_peak_memory_does_not_grow_with_the_number_of_shards(reference, tmp_path
                              env={**os.environ})
         peaks[shards] = int(out.stdout.split()[-1])  # kilobytes
     assert peaks[24] - peaks[4] < 30_000, peaks  # < 30 MB more for 6x the shards
+
+
+def test_no_progress_builds_without_a_bar(cli, reference, tmp_path):
+    out = tmp_path / "quiet"
+    args = ["dataset", "build", "quick", "--out", out, "--no-progress"]
+    for s in TINY:
+        args += ["--set", s]
+    shown = cli(*args)
+    assert shown.code == 0 and (out / "manifest.json").is_file()
+    assert "it/s" not in shown.err and "sample" not in shown.err, shown.err
