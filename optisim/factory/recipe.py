@@ -48,10 +48,11 @@ class BankConfig:
     depth_count: int = 24
     """Number of wall depths, spaced evenly in 1/Z: Eq. 1's blur and the projector's
     parallax are both linear in 1/Z, so every step changes them by the same amount."""
-    phases: int = 4
+    phases: int = 16
     """Motion phases (window start times), one in each of as many equal parts of the
     motion's period and the same for every depth: the servo's speed varies over its
-    swing, and so does the number of events; a sample draws one for all its depths."""
+    swing, and so does the number of events; a sample draws one for all its depths.
+    Too few leave the slow turns of the swing unseen, and few events read as far."""
     phase_span: float = -1.0
     """Window starts are drawn from [sequence.start, sequence.start + phase_span]
     seconds; -1 means one period of a servo motion (0 for other motions)."""
