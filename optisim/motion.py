@@ -202,8 +202,8 @@ class Trajectory:
     def from_dict(cls, data: Any, where: str = "") -> Trajectory:
         """Build the trajectory named by the table's ``kind`` ("servo", "linear",
         "keyframes" or "scaled")."""
-        cls, table = pop_tag(data, "kind", TRAJECTORIES, where, "motion")
-        return build(cls, table, where)
+        kind, table = pop_tag(data, "kind", TRAJECTORIES, where, "motion")
+        return build(kind, table, where)
 
     def poses(self, times: ArrayLike) -> Pose:
         """Rig poses at ``times`` (seconds, any shape): a Pose batch of that shape."""

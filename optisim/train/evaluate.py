@@ -94,6 +94,7 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         row["baseline_l1_m"] = base_bin[k].summary()["l1_m"]
     # the paper's "% error" is the L1 over the benchmark's depth range (7 cm / 2.5 m = 2.8 %)
     depth_range = max(by_object) if by_object else max(row["depth_hi_m"] for row in rows)
+    summary = overall.summary()
     metrics: dict[str, Any] = {
         "format": METRICS_FORMAT,
         "run": str(Path(run_dir).resolve()),
@@ -102,10 +103,10 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         "aperture": dataset.manifest.get("aperture"),
         "focus_distance": dataset.manifest.get("focus_distance"),
         "samples": len(dataset),
-        **overall.summary(),
+        **summary,
         "baseline_l1_m": baseline.summary()["l1_m"],
         "depth_range_m": depth_range,
-        "l1_pct_of_range": 100 * overall.summary()["l1_m"] / depth_range,
+        "l1_pct_of_range": 100 * summary["l1_m"] / depth_range,
         "mean_train_depth_m": mean_depth,
         "bin_width_m": BIN_WIDTH,
         "by_depth": rows,
