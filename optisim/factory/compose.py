@@ -37,7 +37,9 @@ def draw_layout(rng: np.random.Generator, height: int, width: int, cfg: LayoutCo
         nearest[closer] = depth[closer]
 
     if rng.uniform() < cfg.background_wall:
-        place(np.ones((height, width), bool), plane(rng.uniform(0.5 * (cfg.depth_min + cfg.depth_max), cfg.depth_max)))
+        # a wall at any depth of the range: were walls only far, a surface filling the
+        # view would read as far whatever its blur
+        place(np.ones((height, width), bool), plane(rng.uniform(cfg.depth_min, cfg.depth_max)))
     kinds = np.array([cfg.polygon, cfg.ellipse, cfg.slanted])
     for _ in range(int(rng.integers(cfg.shapes_min, cfg.shapes_max + 1))):
         kind = rng.choice(3, p=kinds / kinds.sum())

@@ -117,8 +117,9 @@ class LayoutConfig:
     slant_max: float = 1.0
     """Largest depth change across a slanted shape, metres per image width."""
     background_wall: float = 0.3
-    """Probability of a (possibly slanted) wall behind everything; otherwise the
-    background is blank, no return, as in the paper."""
+    """Probability of a (possibly slanted) wall filling the view behind the shapes, at a
+    depth uniform over [depth_min, depth_max]; otherwise the background is blank, no
+    return, as in the paper."""
 
     def __post_init__(self) -> None:
         require(self.depth_min > 0, "depth_min", f"must be positive, got {self.depth_min}")

@@ -77,6 +77,22 @@ def test_layouts_stay_in_range_and_the_nearest_shape_wins():
     assert (with_wall > 0).all()
 
 
+def test_walls_fill_the_view_at_every_depth_of_the_range():
+    # a wall is the one surface filling the view; were it only ever far, the network
+    # would learn that a surface filling the view is far whatever its blur
+    cfg = LayoutConfig(depth_min=0.5, depth_max=2.8, shapes_min=1, shapes_max=1, size_min=0.1, size_max=0.1,
+                       slant_max=0.0, background_wall=1.0)
+    walls = []
+    for seed in range(300):
+        depth = draw_layout(np.random.default_rng(seed), 45, 80, cfg)
+        values, counts = np.unique(depth, return_counts=True)
+        walls.append(values[np.argmax(counts)])  # the wall covers all but a small shape
+    walls = np.array(walls)
+    third = (2.8 - 0.5) / 3
+    shares = [np.mean(walls < 0.5 + third), np.mean(walls > 2.8 - third)]
+    assert min(shares) > 0.25, shares  # near walls as often as far ones (uniform: 1/3 each)
+
+
 def test_composed_samples_are_pure_functions_of_their_index():
     bank = synthetic_bank()
     recipe = load_recipe("quick")
