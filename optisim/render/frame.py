@@ -43,10 +43,17 @@ class RenderConfig:
     """Traced renderer: ``ptracer`` (light tracing from the projector: clean dots) or ``path``."""
     spp: int = 64
     """Traced renderer: light paths per pixel for ``ptracer``, camera rays for ``path``."""
-    sharp_spp: int = 16
-    """Layered renderer: light paths per pixel of the sharp pinhole image. 16 keeps the
-    relative grain of coded frames below the 3 % target, at most the traced renderer's at
-    64 paths per pixel in focus and a fifth of it out of focus (benchmarks/rendered.py)."""
+    sharp_spp: int = 4
+    """Layered renderer: light paths per pixel of the sharp pinhole image. With the Sobol
+    paths (``light_paths``), 4 leave a fifth of the grain that Mitsuba's particle tracer
+    left at 16 (benchmarks/rendered.py)."""
+    light_paths: Literal["sobol", "mitsuba"] = "sobol"
+    """Pinhole (sharp) images with ``ptracer``: ``sobol``, a fixed scrambled-Sobol set of
+    light paths traced with Mitsuba's parts, the projector's half kept while the
+    projector stands still (:mod:`optisim.render.lightpaths`: the particle tracer's
+    estimator, several times less grain at equal paths, a tenth of the time per frame);
+    ``mitsuba``, Mitsuba's particle tracer itself. With ``max_depth`` > 2 or an ambient
+    light, Mitsuba's is used."""
     layer_step: float = 0.4
     """Layered renderer: blur-diameter change between neighbouring depth layers, pixels."""
     layer_near: float = 0.25
@@ -122,19 +129,46 @@ class FrameRenderer:
         self.sensor = self.scene.sensors()[0]
         self.params = mi.traverse(self.scene)
         self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
+        self.projector_pose = np.asarray(projector_pose, dtype=np.float64)
         self._chief_rays: LocalRays | None = None
+        self.light_paths = None
+        if (mask is None and render.integrator == "ptracer" and render.light_paths == "sobol"
+                and render.max_depth == 2 and "ambient" not in scene):
+            from .lightpaths import LightPaths
+
+            self.light_paths = LightPaths(self.scene, self.sensor, camera.sensor.width, camera.sensor.height,
+                                          render.spp, render.seed)
 
     def set_poses(self, camera_pose: np.ndarray, projector_pose: np.ndarray) -> None:
         """Move camera and projector (4x4 poses) for the next frame; nothing recompiles."""
         self.camera_pose = np.asarray(camera_pose, dtype=np.float64)
         self.sensor.set_pose(self.camera_pose)
-        self.params["projector.to_world"] = mitsuba_transform(projector_frame(projector_pose))
+        projector_pose = np.asarray(projector_pose, dtype=np.float64)
+        if not np.array_equal(projector_pose, self.projector_pose):
+            self.projector_pose = projector_pose
+            self.params["projector.to_world"] = mitsuba_transform(projector_frame(projector_pose))
+            self.params.update()
+            if self.light_paths is not None:
+                self.light_paths.forget()
+
+    def set_texture(self, texture: np.ndarray) -> None:
+        """Replace the projector's (H, W) irradiance texture."""
+        import mitsuba as mi
+
+        data = np.asarray(texture, dtype=np.float32)[..., None]
+        if not mi.variant().endswith("mono"):
+            data = np.repeat(data, 3, axis=-1)
+        self.params["projector.irradiance.data"] = mi.TensorXf(np.ascontiguousarray(data))
         self.params.update()
+        if self.light_paths is not None:
+            self.light_paths.forget()
 
     def render(self) -> np.ndarray:
         """The (H, W) float32 linear intensity image at the current poses."""
         import mitsuba as mi
 
+        if self.light_paths is not None:
+            return self.light_paths.image().astype(np.float32)
         cfg = self.render_config
         image = mi.render(self.scene, seed=cfg.seed, spp=cfg.spp)
         return np.array(image, dtype=np.float32)[..., 0]

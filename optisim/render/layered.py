@@ -1,15 +1,16 @@
 """The layered renderer: the coded image formed from a sharp image and its depth, layer by layer.
 
 Mitsuba renders, per frame, the sharp pinhole image of the projected dots and the
-z-depth along every pixel's chief ray. The sharp image is light-traced (``ptracer``):
-projector and pinhole are both delta, so each path from a dot to the camera is exact
-and the only Monte Carlo error is how many paths a dot gets (the dot's energy, and
-where in its pixel it lands). A path starts at the same texture point in every frame
-(one seed per sequence), so the error rides with the dot instead of flickering; and
-it is far lower than that of camera rays integrating sub-pixel dots over the pixel
-area (measured on the box benchmark frame at 1.5 m, every dot traced: 16 light paths
+z-depth along every pixel's chief ray. The sharp image is light-traced: projector and
+pinhole are both delta, so each path from a dot to the camera is exact and the only
+Monte Carlo error is how many paths a dot gets (the dot's energy, and where in its
+pixel it lands). The paths are a fixed Sobol set (:mod:`optisim.render.lightpaths`),
+the same in every frame, so the error rides with the dot instead of flickering; and it
+is far lower than that of camera rays integrating sub-pixel dots over the pixel area
+(measured on the box benchmark frame at 1.5 m, every dot traced: 16 random light paths
 per pixel give a relative grain of 4 %, 16 stratified camera rays per pixel 17 % at
-about the same cost; 2.2 % with the paths restricted to the dots in reach, below).
+about the same cost; 2.2 % with the paths restricted to the dots in reach, below; the
+coded frame at 4 Sobol paths per pixel 0.45 %).
 The coded image is then formed as image formation with occlusion does:
 
 * the pixels are split into depth layers, bins uniform in 1/Z (the blur diameter of
@@ -297,16 +298,10 @@ class LayeredRenderer:
 
     def _widen_dots(self, first: bool = False) -> None:
         """Keep the dots within reach of the view from the current poses (and those kept)."""
-        import mitsuba as mi
-
         s = widened(self.camera, self.margin).sensor
         reach = self._landing(DOT_SLACK * max(s.width, s.height))
         self.dots.keep = reach if first else self.dots.keep | reach
-        data = self.dots.restricted()[..., None]
-        if not mi.variant().endswith("mono"):
-            data = np.repeat(data, 3, axis=-1)
-        self.sharp.params["projector.irradiance.data"] = mi.TensorXf(np.ascontiguousarray(data))
-        self.sharp.params.update()
+        self.sharp.set_texture(self.dots.restricted())
 
     def _crop(self, image: np.ndarray) -> np.ndarray:
         m = self.margin

@@ -154,8 +154,9 @@ def test_a_single_dot_images_as_the_analytic_psf(aperture, depth):
 @pytest.mark.slow
 def test_grain_is_below_target_and_far_below_the_traced_grain():
     """A wall at 1.5 m on the small camera, four seeds: relative grain of the layered
-    frames (16 light paths per pixel) below the 3 % target and under a third of the
-    traced renderer's at 64 paths per pixel (measured 2.2 % and 11.6 %)."""
+    frames (4 Sobol light paths per pixel) below the 3 % target and under a third of the
+    traced renderer's at 64 paths per pixel (measured 0.44 % and 11.6 %; 2.2 % with 16
+    of Mitsuba's particle-tracer paths per pixel in the layered frames)."""
     camera = CameraConfig.preset("small").with_mask_diameter(W.frame_diameter_mm * 1e-3)
 
     def frames(config: RenderConfig) -> list[np.ndarray]:
