@@ -54,8 +54,11 @@ class RenderConfig:
     estimator, several times less grain at equal paths, a tenth of the time per frame);
     ``mitsuba``, Mitsuba's particle tracer itself. With ``max_depth`` > 2 or an ambient
     light, Mitsuba's is used."""
-    layer_step: float = 0.4
-    """Layered renderer: blur-diameter change between neighbouring depth layers, pixels."""
+    layer_step: float = 0.1
+    """Layered renderer: blur-diameter change between neighbouring depth layers, pixels.
+    Beyond 2 m on the small camera 0.1 px of blur is some 5 cm of depth (Eq. 1), so a
+    coarser step would blur a surface at a depth it is not at (0.4 px: up to 14 cm at
+    2.3 m); finer costs little, the PSFs being cached."""
     layer_near: float = 0.25
     """Layered renderer: nearest depth the border margin is sized for, metres (light
     from surfaces nearer than this, outside the view, may miss the border pixels)."""
