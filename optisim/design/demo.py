@@ -21,7 +21,7 @@ def demo_settings(tiny: bool) -> BenchSettings:
         quick,
         depths=tuple(np.round(np.arange(0.3, 2.51, 0.1), 3)),
         train_sets=("augment.flip_horizontal=0.0", "samples=128", "shard_size=16", "bank.depth_count=12",
-                    "bank.phases=4", "bank.sharp_spp=8", "bank.psf_spp=32"),
+                    "bank.phases=4", "bank.sharp_spp=8"),
         train_config_sets=("epochs=15",),
         eval_sets=("samples=9", "shard_size=3", "scenes.distances=[0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.25,2.5]",
                    "render.spp=32"),
@@ -48,8 +48,7 @@ def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> tuple[Pat
     depths = settings.depths
     print(f"1/3 PSF bank of {APERTURE} at Z_f = {FOCUS} m")
     with progress(total=len(depths), desc="PSF bank", unit="psf") as bar:
-        build_psf_bank(aperture, camera, depths, out / "psf_bank", size=settings.psf_size, spp=settings.psf_spp,
-                       on_depth=bar.update)
+        build_psf_bank(aperture, camera, depths, out / "psf_bank", size=settings.psf_size, on_depth=bar.update)
     print("2/3 event-frame bank, composed training set, rendered box benchmark, training, evaluation")
     result = run_config(settings, APERTURE, FOCUS, str(out), executor=LocalExecutor(workers), progress=True)
     work = Path(result["_dir"])

@@ -43,8 +43,6 @@ class BenchSettings:
     """Depths of the PSFs behind the analytic criteria, metres."""
     psf_size: int = 129
     """PSF patch side, pixels of the full-size sensor (4.86 um)."""
-    psf_spp: int = 64
-    """Light paths per pixel where PSFs are rendered with Mitsuba (the demo's PSF bank)."""
     noise: float = 0.01
     """Sensor noise relative to the image, for the KL and Wiener criteria."""
     learned: bool = True
@@ -71,9 +69,9 @@ class BenchSettings:
     @classmethod
     def quick(cls) -> BenchSettings:
         """A CPU-sized run: 18 configurations in about 15 minutes on 2 cores (README)."""
-        return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, psf_spp=32, seeds=2,
+        return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
-                               "bank.phases=2", "bank.sharp_spp=8", "bank.psf_spp=32"),
+                               "bank.phases=2", "bank.sharp_spp=8"),
                    train_config="quick", train_config_sets=("epochs=8", "bn_batches=2"),
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]",
                               "render.spp=32"))
@@ -81,9 +79,9 @@ class BenchSettings:
     @classmethod
     def tiny(cls) -> BenchSettings:
         """The smallest settings that exercise every stage (for tests and CI)."""
-        return cls(depths=(0.4, 0.8, 1.6), psf_size=65, psf_spp=8, seeds=2,
+        return cls(depths=(0.4, 0.8, 1.6), psf_size=65, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
-                               "bank.phases=1", "bank.sharp_spp=2", "bank.psf_spp=8"),
+                               "bank.phases=1", "bank.sharp_spp=2"),
                    train_config="quick", train_config_sets=("epochs=1", "bn_batches=1"),
                    eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]", "render.spp=4"))
 

@@ -66,8 +66,6 @@ class BankConfig:
     ``mitsuba``: every frame light-traced through the coded sensor."""
     sharp_spp: int = 16
     """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer."""
-    psf_spp: int = 64
-    """Light paths per pixel of the PSFs of the convolution renderer."""
     albedo: tuple[float, float] = (0.3, 0.6)
     """Range of the wall's near-infrared reflectance; each bank frame draws one (real
     surfaces differ, and the event count depends on the dots' brightness)."""
@@ -83,7 +81,7 @@ class BankConfig:
         require(self.phases >= 1, "phases", f"must be at least 1, got {self.phases}")
         require(len(self.speed_factors) >= 1 and all(k > 0 for k in self.speed_factors), "speed_factors",
                 f"must be positive numbers, got {self.speed_factors}")
-        require(self.sharp_spp >= 1 and self.psf_spp >= 1, "sharp_spp", "samples per pixel must be >= 1")
+        require(self.sharp_spp >= 1, "sharp_spp", f"samples per pixel must be >= 1, got {self.sharp_spp}")
         require(0 < self.albedo[0] <= self.albedo[1] <= 1, "albedo", f"must be 0 < low <= high <= 1, got {self.albedo}")
 
     @property

@@ -18,7 +18,7 @@ from optisim.factory.build import build_dataset, verify_dataset
 from optisim.factory.executors import LocalExecutor, RayExecutor, TaskFailed
 from optisim.factory.recipe import load_recipe
 
-TINY = ["samples=6", "shard_size=2", "bank.depth_count=3", "bank.sharp_spp=4", "bank.psf_spp=16"]
+TINY = ["samples=6", "shard_size=2", "bank.depth_count=3", "bank.sharp_spp=4"]
 
 
 @pytest.fixture(scope="module")

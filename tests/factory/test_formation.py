@@ -98,7 +98,7 @@ def test_the_bank_keeps_the_light_of_dots_beyond_the_border():
     """A far wall (blur 12.8 px) in the convolution bank: the s/2 band along the left and
     right borders fires as many events per pixel as the middle (zero padding without a
     margin lost up to half the light there, and the events with it)."""
-    recipe = load_recipe("quick", ["bank.sharp_spp=4", "bank.psf_spp=16", "events.preset=clean"])
+    recipe = load_recipe("quick", ["bank.sharp_spp=4", "events.preset=clean"])
     depth = len(recipe.bank.depths) - 1
     m = bank.margin(recipe)
     assert m >= 7  # half the largest blur, plus a bank step's parallax

@@ -76,3 +76,15 @@ def test_readme_defaults_are_the_dataclass_defaults():
             if f"| `{f.name}` | `{readme_default(f.default)}` |" not in readme:
                 stale.append(f"{cls.__name__}.{f.name}")
     assert not stale, f"dataset/README.md shows other defaults for: {stale}"
+
+
+def test_a_key_the_recipe_no_longer_has_is_named_in_the_error(tmp_path):
+    from optisim.errors import ConfigError
+
+    old = (REPO / "dataset" / "quick.toml").read_text().replace("[bank]\n", "[bank]\npsf_spp = 32\n")
+    path = tmp_path / "old.toml"
+    path.write_text(old)
+    with pytest.raises(ConfigError, match=r"old\.toml: bank\.psf_spp: unknown key \(expected one of: .*sharp_spp"):
+        load_recipe(path)
+    with pytest.raises(ConfigError, match=r"quick\.toml: bank\.psf_spp: unknown key"):
+        load_recipe("quick", ["bank.psf_spp=32"])
