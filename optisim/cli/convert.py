@@ -10,7 +10,7 @@ ORDER = 32
 
 
 FORMAT_NAMES = "dsec, evt3, evt2, evt21 (read only), dat, aedat4, csv, npz"
-"""As in optisim.events.formats.FORMATS (not imported here: it would load torch for --help)."""
+"""As in optisim.events.formats.FORMATS (not imported here: it would load numpy and h5py for --help)."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -70,11 +70,10 @@ def run_events(args: argparse.Namespace) -> int:
     # with the file's compression (or another program) stalls every parallel step.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import numpy as np
-    import torch
 
     from ..config import apply_overrides, blame_overrides, to_dict
     from ..errors import OptisimError
-    from ..events import EmulatorConfig, EventEmulator
+    from ..events import EmulatorConfig
     from ..events.formats import create_events, format_of
     from ..events.inputs import open_frames
     from ..events.stream import to_microseconds
@@ -85,11 +84,16 @@ def run_events(args: argparse.Namespace) -> int:
     out_format = format_of(args.out, args.format, writing=True)
     config = blame_overrides(lambda sets: EmulatorConfig.from_dict(apply_overrides({"preset": args.preset}, sets)),
                              args.overrides)
+    frames = open_frames(args.input, args.channel)
+    _check_recording(frames, args.allow_large)
+    # torch takes seconds to import: only once the inputs and settings have passed
+    import torch
+
+    from ..events.pixel import EventEmulator
+
     torch.set_num_threads(args.threads)
     if args.device == "cuda" and not torch.cuda.is_available():
         raise OptisimError("--device cuda: this torch build has no CUDA device; use --device cpu")
-    frames = open_frames(args.input, args.channel)
-    _check_recording(frames, args.allow_large)
     bar = sys.stderr.isatty()  # a bar for people; logs and pipes get the summary line only
     emulator = EventEmulator(config, frames.height, frames.width, seed=args.seed, device=args.device)
     attrs = {"emulator_config": json.dumps(to_dict(config)), "preset": args.preset, "seed": args.seed,
