@@ -64,8 +64,9 @@ class BankConfig:
     ideal pinhole) convolved with the rendered PSF at the wall's depth, exact for a
     plane facing the camera in the pupil model, and free of aperture-sampling noise;
     ``mitsuba``: every frame light-traced through the coded sensor."""
-    sharp_spp: int = 16
-    """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer."""
+    sharp_spp: int = 4
+    """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer
+    (fixed Sobol paths, ``render.light_paths``: 4 leave less grain than 16 random ones)."""
     albedo: tuple[float, float] = (0.3, 0.6)
     """Range of the wall's near-infrared reflectance; each bank frame draws one (real
     surfaces differ, and the event count depends on the dots' brightness)."""
