@@ -147,7 +147,13 @@ def dot_directions(config: ProjectorConfig) -> np.ndarray:
 @functools.lru_cache(maxsize=4)
 def dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
     """(H, W) float32 irradiance texture: 1 inside each dot, anti-aliased at its rim
-    (cached per config, read-only)."""
+    (cached per config, read-only).
+
+    A texel's value is the fraction of its ``supersample`` x ``supersample`` sub-texel
+    centres inside a dot (the largest over overlapping dots). Every dot covers the same
+    (2 reach + 1)^2 texels around the texel holding its centre, so all dots are
+    rasterised at once, in batches that bound the memory.
+    """
     width, height = config.texture_size
     hx, hy = config.half_extent
     texel = 2 * hx / width
@@ -155,19 +161,26 @@ def dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
     texture = np.zeros((height, width), dtype=np.float64)
     reach = int(math.ceil(radius / texel)) + 1
     k = supersample
+    side = 2 * reach + 1
     sub = (np.arange(k) + 0.5) / k
-    for x, y in dot_directions(config):
-        cx, cy = (x + hx) / texel, (y + hy) / texel  # in texels
-        i0, j0 = int(cy) - reach, int(cx) - reach
-        rows = np.arange(max(i0, 0), min(i0 + 2 * reach + 1, height))
-        cols = np.arange(max(j0, 0), min(j0 + 2 * reach + 1, width))
-        if rows.size == 0 or cols.size == 0:
-            continue
-        sy = (rows[:, None] + sub[None, :]).ravel()
-        sx = (cols[:, None] + sub[None, :]).ravel()
-        inside = ((sx[None, :] - cx) ** 2 + (sy[:, None] - cy) ** 2) * texel**2 <= radius**2
-        coverage = inside.reshape(rows.size, k, cols.size, k).mean(axis=(1, 3))
-        texture[np.ix_(rows, cols)] = np.maximum(texture[np.ix_(rows, cols)], coverage)
+    offsets = np.arange(side)
+    dots = np.asarray(dot_directions(config), dtype=np.float64)
+    centres = (dots + np.array([hx, hy])) / texel  # (N, 2) x, y in texels
+    batch = max(1, 2**22 // (side * k) ** 2)
+    for start in range(0, len(centres), batch):
+        cx, cy = centres[start:start + batch].T
+        rows = np.trunc(cy).astype(np.int64)[:, None] - reach + offsets  # (n, side) texel rows and columns
+        cols = np.trunc(cx).astype(np.int64)[:, None] - reach + offsets
+        dy2 = ((rows[:, :, None] + sub).reshape(len(cy), -1) - cy[:, None]) ** 2  # (n, side k) per sub-row
+        dx2 = ((cols[:, :, None] + sub).reshape(len(cx), -1) - cx[:, None]) ** 2
+        distance2 = dx2[:, None, :] + dy2[:, :, None]  # (n, side k, side k) sub-texel centres
+        distance2 *= texel**2  # texels^2 -> the plane's units
+        inside = (distance2 <= radius**2).view(np.uint8).reshape(len(cx), side, k, side, k)
+        coverage = inside.sum(axis=(2, 4), dtype=np.int32) / (k * k)
+        keep = ((rows >= 0) & (rows < height))[:, :, None] & ((cols >= 0) & (cols < width))[:, None, :]
+        r = np.broadcast_to(rows[:, :, None], keep.shape)[keep]
+        c = np.broadcast_to(cols[:, None, :], keep.shape)[keep]
+        np.maximum.at(texture, (r, c), coverage[keep])
     texture = texture.astype(np.float32)
     texture.setflags(write=False)
     return texture

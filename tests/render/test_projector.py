@@ -60,6 +60,48 @@ def test_texture_holds_every_dot_with_its_area():
     assert texture.max() == pytest.approx(1.0) and texture.min() == 0.0
 
 
+def loop_dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
+    """The texture rasterised one dot at a time: the independent reference of :func:`dot_texture`."""
+    width, height = config.texture_size
+    hx, hy = config.half_extent
+    texel = 2 * hx / width
+    radius = config.dot_size / 2
+    texture = np.zeros((height, width), dtype=np.float64)
+    reach = int(math.ceil(radius / texel)) + 1
+    k = supersample
+    sub = (np.arange(k) + 0.5) / k
+    for x, y in dot_directions(config):
+        cx, cy = (x + hx) / texel, (y + hy) / texel
+        i0, j0 = int(cy) - reach, int(cx) - reach
+        rows = np.arange(max(i0, 0), min(i0 + 2 * reach + 1, height))
+        cols = np.arange(max(j0, 0), min(j0 + 2 * reach + 1, width))
+        if rows.size == 0 or cols.size == 0:
+            continue
+        sy = (rows[:, None] + sub[None, :]).ravel()
+        sx = (cols[:, None] + sub[None, :]).ravel()
+        inside = ((sx[None, :] - cx) ** 2 + (sy[:, None] - cy) ** 2) * texel**2 <= radius**2
+        coverage = inside.reshape(rows.size, k, cols.size, k).mean(axis=(1, 3))
+        texture[np.ix_(rows, cols)] = np.maximum(texture[np.ix_(rows, cols)], coverage)
+    return texture.astype(np.float32)
+
+
+@pytest.mark.parametrize("config, supersample", [
+    (ProjectorConfig(), 4),
+    (ProjectorConfig(texture_width=16, min_spacing=0.05, dot_size=0.1), 4),  # dots wider than texels, clipped
+    (ProjectorConfig(texture_width=64, min_spacing=0.03), 3),
+    (ProjectorConfig(texture_width=1024, dot_size=0.004), 4),
+    (ProjectorConfig(dot_size=0.011), 4),  # several batches; neighbouring dots' stamps overlap
+    (ProjectorConfig(texture_width=512, dot_size=0.02), 4),  # dots wider than their spacing: they overlap
+    (ProjectorConfig(dot_count=300, dot_size=0.003, field_of_view=(60.0, 20.0), seed=3), 1),
+])
+def test_texture_is_the_dot_by_dot_rasterisation(config, supersample):
+    texture = dot_texture(config, supersample)
+    reference = loop_dot_texture(config, supersample)
+    assert texture.dtype == np.float32 and texture.shape == reference.shape
+    assert np.array_equal(texture, reference)
+    assert not texture.flags.writeable
+
+
 @pytest.mark.parametrize("table, key", [({"min_spacing": 0}, "min_spacing"), ({"field_of_view": [200, 20]},
                                          "field_of_view"), ({"dot_size": -1}, "dot_size")])
 def test_bad_projector_values_name_the_key(table, key):
