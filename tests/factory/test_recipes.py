@@ -34,6 +34,24 @@ def test_bank_depths_are_even_in_inverse_depth():
     assert np.allclose(np.diff(1 / depths), np.diff(1 / depths)[0])
 
 
+def test_the_training_banks_depths_and_the_layered_layers_are_a_fraction_of_a_pixel_of_blur_apart():
+    """Eq. 1: the blur diameter is K (1/Z_f - 1/Z). A composed layer is imaged from one of
+    the two bank depths around it and a rendered surface from its layer's centre, so
+    each step is a depth error the network learns or is tested on: beyond 2 m on the
+    small camera a blur step of 0.5 px is 20-30 cm. Both steps stay at most 0.2 px."""
+    from optisim.factory.observe import camera_for
+    from optisim.render.frame import RenderConfig
+    from optisim.render.layered import blur_per_inverse_depth
+
+    recipe = load_recipe("planar_wall")
+    k = blur_per_inverse_depth(camera_for(recipe))
+    steps = k * np.abs(np.diff(1.0 / recipe.bank.depths))
+    assert steps.max() <= 0.2
+    assert RenderConfig().layer_step <= 0.2
+    for name in ("box_obstacle_eval", "clutter_eval", "edges_eval"):
+        assert load_recipe(name).render.layer_step <= 0.2
+
+
 def test_overrides_reach_nested_fields():
     recipe = load_recipe("quick", ["camera.lens.focus_distance=0.75", "bank.phases=2", "events.preset=clean"])
     assert recipe.camera.lens.focus_distance == 0.75 and recipe.bank.phases == 2
