@@ -37,6 +37,11 @@ def sobol_points(count: int, seed: int) -> np.ndarray:
     return np.ascontiguousarray(points.T, dtype=np.float32)
 
 
+#: Paths traced in one launch; the projector's halves of at most this many are kept
+#: between frames (some 160 bytes each), more are traced again in every frame.
+CHUNK = 2**22
+
+
 class LightPaths:
     """A fixed set of light paths from the scene's projector, splatted into a pinhole image.
 
@@ -49,49 +54,65 @@ class LightPaths:
     """
 
     def __init__(self, scene, sensor, width: int, height: int, paths_per_pixel: int, seed: int) -> None:
-        import mitsuba as mi
-
         self.scene, self.sensor = scene, sensor
         self.width, self.height = width, height
-        u = sobol_points(paths_per_pixel * width * height, seed)
-        self.count = u.shape[1]
-        self.samples = mi.Point2f(mi.Float(u[0]), mi.Float(u[1]))
-        self._hits = None
+        self.requested, self.seed = paths_per_pixel * width * height, seed
+        self._samples: np.ndarray | None = None
+        self._hits: list | None = None
+
+    @property
+    def count(self) -> int:
+        """Light paths per image."""
+        return self.samples.shape[1]
+
+    @property
+    def samples(self) -> np.ndarray:
+        """(2, N) the paths' texture samples (drawn at first use: cheap to construct)."""
+        if self._samples is None:
+            self._samples = sobol_points(self.requested, self.seed)
+        return self._samples
 
     def forget(self) -> None:
         """The projector moved or its texture changed: trace from it again at the next image."""
         self._hits = None
 
-    def _emit(self):
+    def _emit(self, u: np.ndarray):
         import drjit as dr
         import mitsuba as mi
 
         emitter = self.scene.emitters()[0]
-        ray, weight = emitter.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(0.5), self.samples)
+        sample = mi.Point2f(mi.Float(u[0]), mi.Float(u[1]))
+        ray, weight = emitter.sample_ray(mi.Float(0.0), mi.Float(0.5), mi.Point2f(0.5), sample)
         si = self.scene.ray_intersect(ray)
         dr.eval(si, weight)
         return si, weight
 
-    def image(self) -> np.ndarray:
-        """The (H, W) float64 pinhole image from the sensor's current pose."""
+    def _connect(self, si, weight) -> tuple[np.ndarray, np.ndarray]:
+        """Film position (2, N) and contribution (N,) of each path from the sensor's pose."""
         import drjit as dr
         import mitsuba as mi
 
-        if self._hits is None:
-            self._hits = self._emit()
-        si, weight = self._hits
         active = si.is_valid()
         ds, importance = self.sensor.sample_direction(si, mi.Point2f(0.5), active)
         active &= ds.pdf > 0
         active &= ~self.scene.ray_test(si.spawn_ray_to(ds.p), active)
         bsdf = si.bsdf().eval(mi.BSDFContext(mi.TransportMode.Importance), si, si.to_local(ds.d), active)
         contribution = dr.select(active, weight * bsdf * importance, 0.0)
-        value = np.array(contribution[0], dtype=np.float64).reshape(-1)
-        uv = np.array(ds.uv, dtype=np.float64).reshape(2, -1)
-        x, y = np.floor(uv[0]).astype(np.int64), np.floor(uv[1]).astype(np.int64)
-        # the texture's sampler returns no weight (NaN) for a handful of samples on empty texels
-        keep = np.isfinite(value) & (value != 0) & (x >= 0) & (x < self.width) & (y >= 0) & (y < self.height)
+        return np.array(ds.uv, dtype=np.float64).reshape(2, -1), np.array(contribution[0], dtype=np.float64).reshape(-1)
+
+    def image(self) -> np.ndarray:
+        """The (H, W) float64 pinhole image from the sensor's current pose."""
+        chunks = [self.samples[:, i:i + CHUNK] for i in range(0, self.count, CHUNK)]
+        keep = len(chunks) == 1
+        if keep and self._hits is None:
+            self._hits = [self._emit(chunks[0])]
         pixels = self.width * self.height
-        image = np.bincount(y[keep] * self.width + x[keep], weights=value[keep], minlength=pixels)
+        image = np.zeros(pixels)
+        for k, u in enumerate(chunks):
+            uv, value = self._connect(*(self._hits[k] if keep else self._emit(u)))
+            x, y = np.floor(uv[0]).astype(np.int64), np.floor(uv[1]).astype(np.int64)
+            # the texture's sampler returns no weight (NaN) for a handful of samples on empty texels
+            inside = np.isfinite(value) & (value != 0) & (x >= 0) & (x < self.width) & (y >= 0) & (y < self.height)
+            image += np.bincount(y[inside] * self.width + x[inside], weights=value[inside], minlength=pixels)
         # the particle tracer's normalisation: every pixel's share of all paths
         return image.reshape(self.height, self.width) * (pixels / self.count)

@@ -129,3 +129,17 @@ def test_sobol_points_are_balanced_and_seeded():
     assert counts.min() == counts.max() == 4
     assert np.array_equal(points, sobol_points(1000, seed=3))
     assert not np.allclose(points, sobol_points(1000, seed=4))
+
+
+def test_many_paths_are_traced_in_launches_of_bounded_size(monkeypatch):
+    """Beyond one launch the paths go in chunks, traced again in every frame: the same
+    image as one launch of the same paths (what bounds memory for a large --spp)."""
+    from optisim.render import lightpaths
+
+    whole = sharp(SOBOL).render()
+    monkeypatch.setattr(lightpaths, "CHUNK", 2**12)
+    renderer = sharp(SOBOL)
+    assert renderer.light_paths.count > 4 * lightpaths.CHUNK
+    chunked = renderer.render()
+    assert np.allclose(chunked, whole, rtol=1e-5, atol=1e-6 * whole.max())
+    assert renderer.light_paths._hits is None  # nothing kept between frames
