@@ -169,10 +169,11 @@ def library_file(name_or_path: str | Path, folder: Path, what: str) -> Path:
     """A file of one of the repository's libraries (``scenes/``, ``dataset/``, ``train/``).
 
     A bare name (``wall``) means ``folder/wall.toml``; anything with a suffix or a
-    directory part, or an existing file, is taken as a path.
+    directory part, or an existing file, is taken as a path (a folder of the same name
+    in the working directory, such as a dataset built there, is not).
     """
     path = Path(name_or_path)
-    if path.suffix == ".toml" or len(path.parts) > 1 or path.exists():
+    if path.suffix == ".toml" or len(path.parts) > 1 or path.is_file():
         return path
     builtin = folder / f"{path.name}.toml"
     if builtin.is_file():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -105,6 +106,22 @@ def test_library_files_resolve_names_and_paths(tmp_path):
     assert library_file(tmp_path / "x.toml", folder, "scene") == tmp_path / "x.toml"
     with pytest.raises(OptisimError, match="not a built-in scene \\(wall\\)"):
         library_file("hall", folder, "scene")
+
+
+def test_a_folder_named_like_a_library_file_does_not_hide_it(tmp_path, monkeypatch):
+    """`dataset build clutter_eval --out clutter` makes a folder `clutter` in the working
+    directory; the recipe's scene `clutter` is still the built-in one. A file of that
+    name is taken as the path it is."""
+    from optisim.config import library_file
+
+    folder = tmp_path / "lib"
+    folder.mkdir()
+    (folder / "clutter.toml").write_text("")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "clutter").mkdir()
+    assert library_file("clutter", folder, "scene") == folder / "clutter.toml"
+    (tmp_path / "plain").write_text("")
+    assert library_file("plain", folder, "scene") == Path("plain")
 
 
 def test_tagged_tables_name_the_tag():
