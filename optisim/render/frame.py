@@ -26,7 +26,8 @@ import numpy as np
 
 from ..config import CameraConfig, require
 from .camera import pixel_centres, pixel_directions
-from .projector import ProjectorConfig, ambient_dict, dot_texture, mitsuba_transform, projector_dict, projector_frame
+from .projector import (ProjectorConfig, ambient_dict, dot_texture, mitsuba_transform, projector_dict, projector_frame,
+                        texture_tensor)
 from .sensor import MaskMount, sensor_dict
 
 
@@ -156,12 +157,7 @@ class FrameRenderer:
 
     def set_texture(self, texture: np.ndarray) -> None:
         """Replace the projector's (H, W) irradiance texture."""
-        import mitsuba as mi
-
-        data = np.asarray(texture, dtype=np.float32)[..., None]
-        if not mi.variant().endswith("mono"):
-            data = np.repeat(data, 3, axis=-1)
-        self.params["projector.irradiance.data"] = mi.TensorXf(np.ascontiguousarray(data))
+        self.params["projector.irradiance.data"] = texture_tensor(texture)
         self.params.update()
         if self.light_paths is not None:
             self.light_paths.forget()

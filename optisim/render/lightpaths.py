@@ -38,7 +38,7 @@ def sobol_points(count: int, seed: int) -> np.ndarray:
 
 
 #: Paths traced in one launch; the projector's halves of at most this many are kept
-#: between frames (some 160 bytes each), more are traced again in every frame.
+#: between frames (some 180 bytes each), more are traced again in every frame.
 CHUNK = 2**22
 
 

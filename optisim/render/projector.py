@@ -186,23 +186,29 @@ def dot_texture(config: ProjectorConfig, supersample: int = 4) -> np.ndarray:
     return texture
 
 
+def texture_tensor(texture: np.ndarray):
+    """The (H, W) irradiance texture as the active variant's bitmap data (one channel, or
+    three alike for RGB variants)."""
+    import mitsuba as mi
+
+    data = np.asarray(texture, dtype=np.float32)[..., None]
+    if not mi.variant().endswith("mono"):
+        data = np.repeat(data, 3, axis=-1)
+    return mi.TensorXf(np.ascontiguousarray(data))
+
+
 def projector_dict(config: ProjectorConfig, to_world: np.ndarray, texture: np.ndarray | None = None) -> dict:
     """Mitsuba dict of the ``projector`` emitter for a projector-to-world pose (OpenCV frames).
 
     Build a fresh dict for every ``load_dict``: loading consumes the texture tensor.
     """
-    import mitsuba as mi
-
     if texture is None:
         texture = dot_texture(config)
-    data = texture[..., None]
-    if not mi.variant().endswith("mono"):
-        data = np.repeat(data, 3, axis=-1)
     return {
         "type": "projector",
         "irradiance": {
             "type": "bitmap",
-            "data": mi.TensorXf(np.ascontiguousarray(data)),
+            "data": texture_tensor(texture),
             "raw": True,
             "filter_type": "nearest",
         },
