@@ -48,6 +48,13 @@ class Layer:
         return float(np.median(self.depth[self.mask]))
 
 
+def shape_depth(rng: np.random.Generator, cfg: LayoutConfig) -> float:
+    """A shape's depth drawn from the layout's ``depth_prior``."""
+    if cfg.depth_prior == "inverse":
+        return 1.0 / rng.uniform(1.0 / cfg.depth_max, 1.0 / cfg.depth_min)
+    return rng.uniform(cfg.depth_min, cfg.depth_max)
+
+
 def draw_layers(rng: np.random.Generator, height: int, width: int, cfg: LayoutConfig) -> list[Layer]:
     """A random layout as layers ordered back to front (empty ones dropped)."""
     yy, xx = np.mgrid[0:height, 0:width]
@@ -73,7 +80,7 @@ def draw_layers(rng: np.random.Generator, height: int, width: int, cfg: LayoutCo
         kind = rng.choice(3, p=kinds / kinds.sum())
         size = rng.uniform(cfg.size_min, cfg.size_max) * height
         cx, cy = rng.uniform(0, width), rng.uniform(0, height)
-        depth = 1.0 / rng.uniform(1.0 / cfg.depth_max, 1.0 / cfg.depth_min)  # uniform in blur, like the bank
+        depth = shape_depth(rng, cfg)
         mask = np.zeros((height, width), bool)
         if kind == 0:  # a star-shaped polygon
             n = int(rng.integers(3, 9))

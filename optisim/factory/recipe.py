@@ -99,6 +99,12 @@ class LayoutConfig:
     """Nearest depth of a shape, metres."""
     depth_max: float = 2.8
     """Farthest depth of a shape, metres."""
+    depth_prior: str = "depth"
+    """How a shape's depth is drawn over [depth_min, depth_max]: ``"depth"`` uniform in
+    metres, the prior of the rendered evaluation scenes (objects placed uniformly in
+    depth) and the weighting of an L1 loss in metres; ``"inverse"`` uniform in 1/Z (equal
+    steps of blur and parallax), where shapes beyond 2 m are rare and the network learns
+    the far end from a few samples."""
     shapes_min: int = 1
     """Fewest shapes per sample."""
     shapes_max: int = 6
@@ -123,6 +129,8 @@ class LayoutConfig:
     def __post_init__(self) -> None:
         require(self.depth_min > 0, "depth_min", f"must be positive, got {self.depth_min}")
         require(self.depth_max > self.depth_min, "depth_max", "must exceed depth_min")
+        require(self.depth_prior in ("depth", "inverse"), "depth_prior",
+                f'must be "depth" or "inverse", got {self.depth_prior!r}')
         require(1 <= self.shapes_min <= self.shapes_max, "shapes_max", "need 1 <= shapes_min <= shapes_max")
         require(0 < self.size_min <= self.size_max, "size_max", "need 0 < size_min <= size_max")
         require(min(self.polygon, self.ellipse, self.slanted) >= 0 and self.polygon + self.ellipse + self.slanted > 0,

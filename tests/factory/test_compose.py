@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from optisim.errors import ConfigError
 from optisim.factory.bank import Bank
-from optisim.factory.compose import Layer, compose_sample, draw_layout, fill_from_bank, image_layers, visible_depth
+from optisim.factory.compose import (Layer, compose_sample, draw_layout, fill_from_bank, image_layers, shape_depth,
+                                     visible_depth)
 from optisim.factory.recipe import LayoutConfig, load_recipe
 
 
@@ -241,3 +243,24 @@ def test_rendered_clutter_depth_spans_its_objects():
     assert 0.25 <= near and far <= 3.5
     assert a.all_objects.keys() != b.all_objects.keys() or any(
         not np.allclose(a.all_objects[k].bounds()[0], b.all_objects[k].bounds()[0]) for k in a.all_objects)
+
+
+@pytest.mark.parametrize("prior", ["depth", "inverse"])
+def test_shape_depths_follow_the_layout_prior(prior):
+    # "depth": as many shapes in the far third of the range as in the near third (the
+    # evaluation scenes' prior); "inverse": uniform in 1/Z, the far third holds only
+    # (1/1.97 - 1/2.8) / (1/0.5 - 1/2.8) = 9 % of them
+    cfg = LayoutConfig(depth_min=0.5, depth_max=2.8, depth_prior=prior)
+    depths = np.array([shape_depth(np.random.default_rng(seed), cfg) for seed in range(2000)])
+    far = np.mean(depths > 2.8 - (2.8 - 0.5) / 3)
+    near = np.mean(depths < 0.5 + (2.8 - 0.5) / 3)
+    if prior == "depth":
+        assert far == pytest.approx(1 / 3, abs=0.04) and near == pytest.approx(1 / 3, abs=0.04)
+    else:
+        expected_far = (1 / (2.8 - 2.3 / 3) - 1 / 2.8) / (1 / 0.5 - 1 / 2.8)
+        assert far == pytest.approx(expected_far, abs=0.02) and near > 0.7
+
+
+def test_an_unknown_depth_prior_is_refused():
+    with pytest.raises(ConfigError, match="depth_prior"):
+        LayoutConfig(depth_prior="log")
