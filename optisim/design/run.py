@@ -72,7 +72,7 @@ class BenchSettings:
         return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
                                "bank.phases=2", "bank.sharp_spp=8"),
-                   train_config="quick", train_config_sets=("epochs=8", "bn_batches=2"),
+                   train_config="quick", train_config_sets=("epochs=8", "bn_batches=2", "model.max_depth=3.5"),
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]",
                               "render.spp=32"))
 
@@ -82,7 +82,7 @@ class BenchSettings:
         return cls(depths=(0.4, 0.8, 1.6), psf_size=65, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
                                "bank.phases=1", "bank.sharp_spp=2"),
-                   train_config="quick", train_config_sets=("epochs=1", "bn_batches=1"),
+                   train_config="quick", train_config_sets=("epochs=1", "bn_batches=1", "model.max_depth=3.5"),
                    eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]", "render.spp=4"))
 
 
@@ -130,26 +130,6 @@ def psfs_and_criteria(settings: BenchSettings, aperture, focus: float) -> tuple[
     return psfs, result
 
 
-def sample_errors(run_dir: Path, data_dir: Path) -> np.ndarray:
-    """Mean |predicted - true| depth over the valid pixels of each sample, metres."""
-    import torch
-
-    from ..factory.dataset import EventDepthDataset
-    from ..train.checkpoint import load_trained_model
-    from ..train.metrics import valid_pixels
-
-    model, _, _ = load_trained_model(run_dir, torch.device("cpu"))
-    dataset = EventDepthDataset(data_dir)
-    errors = []
-    with torch.no_grad():
-        for i in range(len(dataset)):
-            item = dataset[i]
-            pred = model(item["event_frame"][None]).float().numpy()[0, 0]
-            p, g = valid_pixels(pred, item["depth"].numpy()[0], item["valid"].numpy()[0])
-            errors.append(float(np.abs(p - g).mean()) if g.size else np.nan)
-    return np.asarray(errors)
-
-
 def run_name(seed: int) -> str:
     """The run directory of a training seed (seed 0 keeps the plain name the demo reads)."""
     return "run" if seed == 0 else f"run_seed{seed}"
@@ -187,12 +167,13 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         if run_dir.exists():
             shutil.rmtree(run_dir)  # a partial run from an interrupted benchmark
         run = train_model(config, work / "train", run_dir, progress=progress)
+        # figures for the first seed only: the report shows one
         metrics = evaluate(run, work / "benchmark", work / ("eval" if seed == 0 else f"eval_seed{seed}"),
-                           progress=progress)
+                           plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
-        errors.append(sample_errors(run_dir, work / "benchmark"))
-    errors = np.stack(errors)
+        errors.append([np.nan if e is None else e for e in metrics["by_sample_l1_m"]])
+    errors = np.asarray(errors, dtype=np.float64)
     interval = bootstrap_interval(errors)
     by_distance = [{**row, "l1_m": float(np.mean([t[i]["l1_m"] for t in tables])),
                     "l1_by_seed_m": [t[i]["l1_m"] for t in tables]} for i, row in enumerate(tables[0])]

@@ -40,25 +40,28 @@ def training_range(record: dict[str, Any]) -> tuple[float, float] | None:
 
 def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | None = None, *,
              device: str | None = None, batch_size: int = 4, plot_samples_count: int = 4,
-             progress: bool = True) -> dict[str, Any]:
+             plots: bool = True, progress: bool = True) -> dict[str, Any]:
     """Metrics of the run's network on every sample of ``data_dir``.
 
     Args:
         run_dir: a training run (see :mod:`optisim.train.checkpoint`).
         data_dir: a built dataset; whole frames are evaluated, unaugmented.
-        out_dir: if given, receives ``metrics.json``, ``error_vs_distance.png`` and
-            ``samples.png``.
+        out_dir: if given, receives ``metrics.json`` and, with ``plots``,
+            ``error_vs_distance.png`` and ``samples.png``.
         device: ``"cpu"``, ``"cuda"`` or None for CUDA when available.
         batch_size: frames per forward pass.
         plot_samples_count: samples shown in ``samples.png``.
+        plots: draw the figures into ``out_dir``.
         progress: show a progress bar.
 
     Returns:
         The contents of ``metrics.json``: top-level ``l1_m``, ``relative_error_pct``
         (100 sum |error| / sum depth), ``l1_pct_of_range`` (the paper's % error: L1 over
         ``depth_range_m``, the farthest benchmark object or depth bin),
-        ``rmse_m``, ``abs_rel``, ``delta_1_25``, ``pixels``, ``baseline_l1_m``, and lists
-        ``by_depth`` and ``by_object_distance`` of the same per bin or distance.
+        ``rmse_m``, ``abs_rel``, ``delta_1_25``, ``pixels``, ``baseline_l1_m``, lists
+        ``by_depth`` and ``by_object_distance`` of the same per bin or distance, and
+        ``by_sample_l1_m``, each sample's mean error in dataset order (None for a sample
+        without a valid pixel), for paired comparisons of runs.
     """
     dev = resolve_device(device)
     model, config, record = load_trained_model(run_dir, dev)
@@ -76,6 +79,7 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
     base_object: dict[float, ErrorSums] = {}
     object_samples: dict[float, int] = {}
     shown: list[dict[str, np.ndarray]] = []
+    by_sample: list[float | None] = []
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     with torch.no_grad():
         for batch in progress_bar(loader, total=len(loader), desc="evaluate", unit="batch", enabled=progress):
@@ -83,6 +87,7 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
             depth, valid = batch["depth"].numpy()[:, 0], batch["valid"].numpy()[:, 0]
             for j in range(len(pred)):
                 p, g = valid_pixels(pred[j], depth[j], valid[j])
+                by_sample.append(float(np.abs(p - g).mean()) if g.size else None)
                 for k, sums in binned_sums(p, g).items():
                     add_into(by_bin, k, sums)
                 if span is not None:
@@ -133,11 +138,13 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
              "baseline_l1_m": base_object[d].summary()["l1_m"]}
             for d in sorted(by_object)
         ],
+        "by_sample_l1_m": by_sample,
     }
     if out_dir is not None:
         out = Path(out_dir)
         ensure_writable_dir(out)
         write_json(out / "metrics.json", metrics)
-        plot_error_vs_distance(metrics, out / "error_vs_distance.png")
-        plot_samples(shown, out / "samples.png", (config.model.min_depth, config.model.max_depth))
+        if plots:
+            plot_error_vs_distance(metrics, out / "error_vs_distance.png")
+            plot_samples(shown, out / "samples.png", (config.model.min_depth, config.model.max_depth))
     return metrics

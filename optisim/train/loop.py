@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from ..config import to_dict
 from ..errors import OptisimError
-from ..factory.dataset import EventDepthDataset, manifest_sha256
+from ..factory.dataset import EventDepthDataset, manifest_sha256, trained_range
 from ..io import atomic_path, ensure_writable_dir, read_json, write_json
 from ..progress import progress as progress_bar
 from .checkpoint import CHECKPOINT, CONFIG, RUN, RUN_FORMAT, differences, load_checkpoint, save_checkpoint
@@ -31,6 +31,9 @@ from .plots import plot_loss_curve
 
 LOG = "train_log.csv"
 LOG_FIELDS = ["epoch", "steps", "lr", "train_l1_m", "val_l1_m", "seconds"]
+#: Seconds between redraws of the loss curve during a run (the CSV log is written every
+#: epoch; drawing costs about half a second, much of a short epoch's time).
+PLOT_INTERVAL_S = 60.0
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -221,6 +224,11 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
         if ds is not None and ds.frame_shape[0] != config.model.in_channels:
             raise OptisimError(f"{ds.root}: event frames have {ds.frame_shape[0]} channels but "
                                f"model.in_channels is {config.model.in_channels}")
+    span = trained_range(train_set.manifest)
+    if span is not None and not config.model.min_depth <= span[0] <= span[1] <= config.model.max_depth:
+        raise OptisimError(f"{train_set.root}: the layouts span {span[0]:g}-{span[1]:g} m, outside the network's "
+                           f"output range {config.model.min_depth:g}-{config.model.max_depth:g} m; "
+                           "set model.min_depth / model.max_depth to cover it")
     train_record = _data_record(train_set)
 
     if resume:
@@ -253,6 +261,7 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
     total_steps = steps_per_epoch * config.epochs
     rows = _read_log(out_dir / LOG, start_epoch)
     val_loader = _loader(val_set, config, None) if val_set is not None else None
+    plotted = time.perf_counter()
     for epoch in range(start_epoch, config.epochs):
         started = time.perf_counter()
         train_set.set_epoch(epoch)
@@ -267,7 +276,9 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
                      "val_l1_m": "" if val_l1 is None else f"{val_l1:.6f}",
                      "seconds": f"{time.perf_counter() - started:.2f}"})
         _write_log(out_dir / LOG, rows)
-        plot_loss_curve(rows, out_dir / "loss_curve.png")
+        if epoch + 1 == config.epochs or time.perf_counter() - plotted >= PLOT_INTERVAL_S:
+            plot_loss_curve(rows, out_dir / "loss_curve.png")
+            plotted = time.perf_counter()
         # last: a run stopped before this line resumes from the previous epoch, whose log rows it keeps
         save_checkpoint(out_dir / CHECKPOINT, model, optimizer, epoch=epoch + 1, step=step)
     return out_dir

@@ -73,6 +73,15 @@ def test_metrics_match_a_direct_computation(run_and_data, tmp_path):
     assert json.loads((tmp_path / "eval" / "metrics.json").read_text()) == json.loads(json.dumps(m))
     for name in ("error_vs_distance.png", "samples.png"):
         assert (tmp_path / "eval" / name).read_bytes()[:4] == b"\x89PNG"
+    # each sample's own error, in dataset order (paired comparisons of runs use it)
+    assert m["by_sample_l1_m"] == pytest.approx([np.abs(s[0] - s[1])[s[2]].mean() for s in samples], rel=1e-5)
+
+
+def test_without_plots_only_the_metrics_are_written(run_and_data, tmp_path):
+    run, bench = run_and_data
+    m = evaluate(run, bench, tmp_path / "eval", plots=False, progress=False)
+    assert sorted(p.name for p in (tmp_path / "eval").iterdir()) == ["metrics.json"]
+    assert m == evaluate(run, bench, None, progress=False)
 
 
 def test_eval_verb_prints_the_table(run_and_data, tmp_path, cli):

@@ -62,6 +62,17 @@ def test_run_directory_records_config_data_log_and_curve(data, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize("interval, drawn", [(3600.0, [3]), (0.0, [1, 2, 3])])
+def test_the_loss_curve_is_redrawn_at_most_once_a_minute_and_always_at_the_end(data, tmp_path, monkeypatch,
+                                                                              interval, drawn):
+    # short epochs (a benchmark's) would spend much of their time drawing
+    epochs = []
+    monkeypatch.setattr(loop, "PLOT_INTERVAL_S", interval)
+    monkeypatch.setattr(loop, "plot_loss_curve", lambda rows, path: epochs.append(len(rows)))
+    train_model(tiny_config(epochs=3), data, tmp_path / "run", progress=False)
+    assert epochs == drawn
+
+
 def test_schedule_warms_up_peaks_and_decays_to_its_floor():
     optim = OptimConfig(lr=1e-2, warmup_fraction=0.1, final_lr_fraction=0.01)
     lrs = [learning_rate(s, 100, optim) for s in range(100)]
@@ -142,6 +153,14 @@ def test_bad_inputs_are_one_line_errors(data, tmp_path, cli):
     assert_one_line_error(cli("train", quick, "--data", data, *out, "--set", "data.crop=[500,500]"), "does not fit")
     assert_one_line_error(cli("eval", tmp_path / "norun", "--data", data, "--out", tmp_path / "e"),
                           "no such run directory")
+    # layouts beyond the network's output range: it could never predict their depths
+    far = shutil.copytree(data, tmp_path / "far")
+    manifest = json.loads((far / "manifest.json").read_text())
+    manifest["recipe"]["layout"] = {"depth_min": 0.5, "depth_max": 3.3}
+    (far / "manifest.json").write_text(json.dumps(manifest))
+    assert_one_line_error(cli("train", quick, "--data", far, *out, "--set", "model.max_depth=3.0", "--set",
+                              "data.crop=[32,48]"),
+                          "layouts span 0.5-3.3 m", "model.max_depth")
     if not torch.cuda.is_available():  # on this machine, asking for CUDA is a user mistake
         assert_one_line_error(cli("train", quick, "--data", data, *out, "--device", "cuda"), "no CUDA device")
     assert not (tmp_path / "run" / "checkpoint.safetensors").exists()
