@@ -197,3 +197,21 @@ def test_a_shard_shorter_than_its_manifest_entry_is_named(dataset_dir):
     (root / "manifest.json").write_text(json.dumps(manifest))
     ds = EventDepthDataset(root)
     assert_raises_one_line(lambda: ds[6], "shard-00001.h5: holds 3 samples, the manifest lists 4")
+
+
+def test_a_small_dataset_is_read_into_memory_with_the_same_items(dataset_dir, monkeypatch):
+    # the items, crops and augmentation alike, whether read per item from HDF5 or from memory
+    from optisim.factory import dataset as reader
+
+    root, _ = dataset_dir
+    small = EventDepthDataset(root, crop=(16, 24), augment=True, seed=3)
+    monkeypatch.setattr(reader, "IN_MEMORY_BYTES", 0)
+    large = EventDepthDataset(root, crop=(16, 24), augment=True, seed=3)
+    assert small.in_memory and not large.in_memory
+    for i in range(len(small)):
+        a, b = small[i], large[i]
+        assert a.keys() == b.keys()
+        for key in a:
+            assert torch.equal(a[key], b[key]) or (key == "object_distance" and a[key].isnan() and b[key].isnan())
+    assert all(isinstance(f, dict) for f in small._files.values())
+    assert not any(isinstance(f, dict) for f in large._files.values())

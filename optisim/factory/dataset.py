@@ -51,6 +51,12 @@ from .shard import FORMAT as SHARD_FORMAT
 
 #: The manifest format this reader understands.
 MANIFEST_FORMAT = "optisim-dataset/1"
+#: A dataset of at most this many bytes is read into memory, a shard at a time at its
+#: first use in each process: one read per shard instead of five small HDF5 reads per
+#: item (a tenth of a short benchmark's training time).
+IN_MEMORY_BYTES = 256 * 2**20
+#: What an item reads from a shard.
+ITEM_ARRAYS = ("event_frame", "depth", "valid", "meta/index", "meta/object_distance")
 
 
 def check_flips(manifest: dict, augment: AugmentConfig, root: Path) -> None:
@@ -230,7 +236,8 @@ class EventDepthDataset(Dataset):
         if len(self.positions) == 0:
             raise OptisimError(f"{self.root}: the {split!r} split is empty ({int(counts.sum())} samples, "
                                f"val_fraction {val_fraction})")
-        self.frame_shape = self._peek_layout(self.shards[0])
+        self.frame_shape, sample_bytes = self._peek_layout(self.shards[0])
+        self.in_memory = int(counts.sum()) * sample_bytes <= IN_MEMORY_BYTES
         if crop is not None:
             ch, cw = (int(v) for v in crop)
             h, w = self.frame_shape[1:]
@@ -242,13 +249,16 @@ class EventDepthDataset(Dataset):
         self._pid: int | None = None
 
     @staticmethod
-    def _peek_layout(path: Path) -> tuple[int, int, int]:
-        """(C, H, W) of a shard's event frames; the file is closed again at once."""
+    def _peek_layout(path: Path) -> tuple[tuple[int, int, int], int]:
+        """(C, H, W) of a shard's event frames and the bytes of one sample's arrays; the
+        file is closed again at once."""
         try:
             with h5py.File(path, "r") as f:
                 if f.attrs.get("format") != SHARD_FORMAT:
                     raise OptisimError(f"{path}: not an optisim shard (format {f.attrs.get('format')!r})")
-                return tuple(int(v) for v in f["event_frame"].shape[1:])  # type: ignore[return-value]
+                sample_bytes = sum(int(np.prod(f[name].shape[1:])) * f[name].dtype.itemsize
+                                   for name in ITEM_ARRAYS if name in f)
+                return tuple(int(v) for v in f["event_frame"].shape[1:]), sample_bytes  # type: ignore[return-value]
         except OSError as err:
             raise OptisimError(f"{path}: not a readable HDF5 shard ({err})") from None
         except KeyError:
@@ -276,6 +286,9 @@ class EventDepthDataset(Dataset):
             if held != listed:
                 f.close()
                 raise OptisimError(f"{self.shards[shard]}: holds {held} samples, the manifest lists {listed}")
+            if self.in_memory:
+                with f:
+                    f = {name: f[name][()] for name in ITEM_ARRAYS}
             self._files[shard] = f
         return self._files[shard]
 
