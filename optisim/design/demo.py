@@ -21,10 +21,9 @@ def demo_settings(tiny: bool) -> BenchSettings:
         quick,
         depths=tuple(np.round(np.arange(0.3, 2.51, 0.1), 3)),
         train_sets=("augment.flip_horizontal=0.0", "samples=128", "shard_size=16", "bank.depth_count=12",
-                    "bank.phases=4", "bank.sharp_spp=8"),
-        train_config_sets=("epochs=15",),
-        eval_sets=("samples=9", "shard_size=3", "scenes.distances=[0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.25,2.5]",
-                   "render.spp=32"),
+                    "bank.phases=4"),
+        train_config_sets=("epochs=15", "model.max_depth=3.5"),
+        eval_sets=("samples=9", "shard_size=3", "scenes.distances=[0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.25,2.5]"),
     )
 
 

@@ -71,10 +71,9 @@ class BenchSettings:
         """A CPU-sized run: 18 configurations in about 15 minutes on 2 cores (README)."""
         return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
-                               "bank.phases=2", "bank.sharp_spp=8"),
+                               "bank.phases=2"),
                    train_config="quick", train_config_sets=("epochs=8", "bn_batches=2", "model.max_depth=3.5"),
-                   eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]",
-                              "render.spp=32"))
+                   eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"))
 
     @classmethod
     def tiny(cls) -> BenchSettings:
@@ -83,7 +82,7 @@ class BenchSettings:
                    train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
                                "bank.phases=1", "bank.sharp_spp=2"),
                    train_config="quick", train_config_sets=("epochs=1", "bn_batches=1", "model.max_depth=3.5"),
-                   eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]", "render.spp=4"))
+                   eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]"))
 
 
 def config_name(aperture_name: str, focus: float) -> str:
