@@ -141,10 +141,22 @@ def shadow(back: Layer, fronts: list[Layer], parallax: tuple[float, float]) -> n
 
 
 def blurred(mask: np.ndarray, psf: np.ndarray) -> np.ndarray:
-    """The fraction of each pixel's light that comes from inside ``mask`` (mask * PSF)."""
-    if not mask.any():
-        return np.zeros(mask.shape)
-    return np.clip(fftconvolve(mask.astype(np.float64), psf, mode="same"), 0.0, 1.0)
+    """The fraction of each pixel's light that comes from inside ``mask`` (mask * PSF).
+
+    Convolved over the mask's bounding box grown by the PSF's size, not the whole frame:
+    the same values (up to rounding) where a shape is small, exact zeros beyond its
+    reach, and a fraction of the memory traffic at the full camera.
+    """
+    out = np.zeros(mask.shape)
+    rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    if rows.size == 0:
+        return out
+    (height, width), (ph, pw) = mask.shape, psf.shape
+    r0, r1 = max(rows[0] - ph, 0), min(rows[-1] + ph + 1, height)
+    c0, c1 = max(cols[0] - pw, 0), min(cols[-1] + pw + 1, width)
+    window = fftconvolve(mask[r0:r1, c0:c1].astype(np.float64), psf, mode="same")
+    out[r0:r1, c0:c1] = np.clip(window, 0.0, 1.0)
+    return out
 
 
 def bank_levels(bank: Bank, z: np.ndarray, u: float) -> np.ndarray:

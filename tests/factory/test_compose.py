@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from scipy.signal import fftconvolve
 
 from optisim.errors import ConfigError
 from optisim.factory.bank import Bank
-from optisim.factory.compose import (Layer, compose_sample, draw_layout, fill_from_bank, image_layers, shape_depth,
+from optisim.factory.compose import (Layer, blurred, compose_sample, draw_layout, fill_from_bank, image_layers, shape_depth,
                                      visible_depth)
 from optisim.factory.recipe import LayoutConfig, load_recipe
 
@@ -144,6 +145,22 @@ def test_a_front_objects_dots_spill_across_its_silhouette_by_half_its_blur():
     assert shown[30] == 1.0 and shown[:20 - int(s // 2)].max() == 0 and shown[60 + int(s // 2):].max() == 0
     assert shown[60 + int(s // 2) - 1] > 0  # within s/2 beyond the right edge
     assert shown[60] == pytest.approx(0.5, abs=0.1) and shown[59] == pytest.approx(0.5, abs=0.1)
+
+
+@pytest.mark.parametrize("psf_shape", [(9, 9), (8, 12)])
+def test_coverage_over_the_shapes_box_is_the_whole_frames_convolution(psf_shape):
+    # shapes in the middle, against each border and in a corner; odd and even PSF sizes
+    rng = np.random.default_rng(4)
+    psf = rng.random(psf_shape)
+    psf /= psf.sum()
+    for r, c in [(20, 30), (0, 40), (45, 0), (44, 90), (0, 0)]:
+        mask = np.zeros((50, 100), bool)
+        mask[r:r + 6, c:c + 10] = rng.random((6, 10))[: 50 - r, : 100 - c] < 0.8
+        whole = np.clip(fftconvolve(mask.astype(np.float64), psf, mode="same"), 0.0, 1.0)
+        ours = blurred(mask, psf)
+        np.testing.assert_allclose(ours, whole, atol=1e-12)
+        assert ours.sum() == pytest.approx(whole.sum())
+    assert not blurred(np.zeros((50, 100), bool), psf).any()
 
 
 def test_the_front_object_hides_what_lies_behind_it():
