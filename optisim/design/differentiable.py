@@ -133,14 +133,14 @@ class PSFModel:
         if diffraction:
             da = frame / m
             centre = np.arange(m) * da + da / 2 - frame / 2
-            count = wave._fast_length(m)
+            count = wave.transform_length(m)
             fresnel = []
             for depth in depths:
                 z, zi = _distances(camera, float(depth))
                 defocus = 1.0 / z - 1.0 / zi
                 chirps = np.stack([np.exp(1j * np.pi * defocus * centre**2 / w) for w in wavelengths])
                 periods = np.array([w * z / da for w in wavelengths])
-                boxes = np.stack([wave._box_matrix(count, p, camera.sensor.pixel_pitch, size) for p in periods])
+                boxes = np.stack([wave.pixel_box_matrix(count, p, camera.sensor.pixel_pitch, size) for p in periods])
                 complex_dtype = torch.complex128 if dtype == torch.float64 else torch.complex64
                 fresnel.append(Fresnel(torch.from_numpy(chirps).to(complex_dtype), torch.from_numpy(boxes).to(dtype),
                                        torch.from_numpy(weights / weights.sum()).to(dtype),

@@ -144,7 +144,7 @@ def spectral_sample_count(wavelength: float, bandwidth: float, reach_px: float, 
 
 
 @functools.lru_cache(maxsize=64)
-def _box_matrix(count: int, period: float, pixel_pitch: float, size: int) -> np.ndarray:
+def pixel_box_matrix(count: int, period: float, pixel_pitch: float, size: int) -> np.ndarray:
     """(size, count) real map from ``count`` Nyquist samples of a periodic intensity
     (period ``period``, sample j at j period / count) to its integral over each pixel
     of a patch centred on 0.
@@ -162,7 +162,9 @@ def _box_matrix(count: int, period: float, pixel_pitch: float, size: int) -> np.
     return (np.fft.fft(rows, axis=1).real / count).astype(np.float32)
 
 
-def _fast_length(n: int) -> int:
+def transform_length(n: int) -> int:
+    """FFT length for a pupil of ``n`` samples: twice it (Nyquist sampling of the
+    intensity), rounded up to a fast size."""
     return scipy.fft.next_fast_len(2 * n)
 
 
@@ -172,13 +174,13 @@ def _monochromatic(pupil: np.ndarray, rows: np.ndarray, cols: np.ndarray, da: fl
     chirp_r = np.exp(1j * np.pi * defocus * rows * rows / wavelength).astype(np.complex64)
     chirp_c = np.exp(1j * np.pi * defocus * cols * cols / wavelength).astype(np.complex64)
     field = chirp_r[:, None] * pupil * chirp_c[None, :]
-    shape = (_fast_length(pupil.shape[0]), _fast_length(pupil.shape[1]))
+    shape = (transform_length(pupil.shape[0]), transform_length(pupil.shape[1]))
     # a plus-sign transform: upright image coordinates (the real image on the sensor is inverted)
     u = scipy.fft.ifft2(field, s=shape, workers=-1)
     intensity = (u.real * u.real + u.imag * u.imag).astype(np.float32)
     period = wavelength * sensor_distance / da
-    ky = _box_matrix(shape[0], period, pixel_pitch, size)
-    kx = _box_matrix(shape[1], period, pixel_pitch, size)
+    ky = pixel_box_matrix(shape[0], period, pixel_pitch, size)
+    kx = pixel_box_matrix(shape[1], period, pixel_pitch, size)
     patch = ky @ intensity @ kx.T
     total = float(intensity.astype(np.float64).mean()) * period * period
     return np.clip(patch, 0.0, None), total
