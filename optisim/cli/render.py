@@ -7,6 +7,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from ..config import SENSOR_PRESETS
 from . import _checks as checks
 
 ORDER = 20
@@ -17,8 +18,9 @@ CONFIG_PREFIXES = ("camera", "projector", "rig", "render", "sequence")
 
 def _add_optics(p: argparse.ArgumentParser, *, aperture_help: str) -> None:
     p.add_argument("--aperture", default="w", help=aperture_help)
-    p.add_argument("--preset", choices=["small", "full"], default=None,
-                   help="camera preset (default: full on CUDA, small on the CPU; PSF banks: full)")
+    p.add_argument("--preset", choices=list(SENSOR_PRESETS), default=None,
+                   help="camera preset: small, full or a named sensor (default: full on CUDA, small on the CPU; "
+                        "PSF banks: full)")
     p.add_argument("--variant", default=None, help="Mitsuba variant: auto (default), cuda, llvm or scalar")
     p.add_argument("--spp", type=checks.integer(1, 2**20), default=None,
                    help="light paths per pixel (render, render-sequence: of the layered renderer's sharp image)")

@@ -96,3 +96,23 @@ def test_render_wants_an_exr_name(refused, tmp_path):
 ])
 def test_render_sequence_refuses_before_rendering(refused, tmp_path, args, fragments):
     refused("render-sequence", "wall", "--out", tmp_path / "seq", *args, fragments=fragments)
+
+
+def test_psf_banks_take_a_named_sensor_preset(cli, tmp_path):
+    # the DAVIS346's 18.5 um pixels: the same blur (Eq. 1, metres on the sensor) spans
+    # 18.5 / 4.86 times fewer pixels than on the full camera's
+    from optisim.config import SENSOR_PRESETS
+
+    widths = {}
+    for preset in ("davis346", "full"):
+        out = tmp_path / preset
+        assert cli("psf-bank", "--aperture", "open", "--renderer", "wave", "--depths", "1.5", "--size", "65",
+                   "--preset", preset, "--out", out).code == 0
+        bank = json.loads((out / "bank.json").read_text())
+        pitch = SENSOR_PRESETS[preset].pixel_pitch
+        assert bank["pixel_pitch_m"] == pitch
+        psf = read_exr(out / "psf_1.500m.exr")
+        widths[preset] = 2 * np.sqrt((psf > 0.5 * psf.max()).sum() / np.pi)  # the disc's diameter, px
+        expected = blur_diameter_px(1.5, 0.016, bank["aperture_f_number"], 0.5, pitch)
+        assert widths[preset] == pytest.approx(expected, rel=0.2)
+    assert widths["full"] / widths["davis346"] == pytest.approx(18.5 / 4.86, rel=0.2)
