@@ -31,7 +31,7 @@ from ..render.psf import PSF_MODEL
 from .observe import camera_for, events_to_frame, noise_frame, seeds, trajectory_for, warm_sequence, window_start
 from .recipe import Recipe
 
-FORMAT = "optisim-bank/3"  # 3: a margin around the view, and the PSF of every depth
+FORMAT = "optisim-bank/4"  # 3: a margin around the view, and the PSF of every depth; 4: walls on sub-pixels
 BACKGROUND = -1  # the depth index of an entry that stands for the blank background
 
 
@@ -88,6 +88,7 @@ def bank_dependencies(recipe: Recipe) -> dict:
         **{k: to_dict(getattr(recipe, k)) for k in ("camera", "projector", "rig", "motion", "sequence", "render",
                                                       "events", "representation", "bins", "bank")},
         "psf_model": PSF_MODEL,
+        "format": FORMAT,
         "version": __version__,
     }
 
@@ -161,6 +162,7 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     """The (C, H, W) event frame of one bank entry (a pure function of recipe and entry)."""
     from ..apertures import load_aperture
     from ..render.frame import scene_renderer
+    from ..render.layered import binned, widened
     from ..render.sequence import SequenceRenderer
 
     cfg = recipe.bank
@@ -175,19 +177,26 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     render = dataclasses.replace(recipe.render, seed=render_seed)
     sequence_cfg = warm_sequence(recipe, start)
     convolve = cfg.renderer == "convolution"
+    # the convolution renderer forms the wall as the layered renderer forms every
+    # rendered frame: the sharp image on k x k sub-pixels (the same light paths per
+    # pixel), the PSF at their pitch, the mean over each pixel's sub-pixels after the
+    # convolution. A sharp image on whole pixels convolved with the pixel-integrated PSF
+    # would integrate each dot over a pixel twice: footprints 3 % larger at 2.5 m
+    # (benchmarks/wall_paths.py), which a network reads as depth.
+    k = render.supersample if convolve else 1
     if convolve:
-        render = dataclasses.replace(render, spp=cfg.sharp_spp, integrator="ptracer")
+        render = dataclasses.replace(render, spp=max(1, round(cfg.sharp_spp / k**2)), integrator="ptracer")
         mask = None
     else:
         mask = aperture.raster(render.mask_resolution)
     albedo = float(rng.uniform(*cfg.albedo))
-    renderer = scene_renderer(wall_scene(depth, albedo), camera, mask, recipe.projector, render, recipe.rig,
-                              trajectory, start)
+    renderer = scene_renderer(wall_scene(depth, albedo), widened(camera, 0, k), mask, recipe.projector, render,
+                              recipe.rig, trajectory, start)
     sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
     frames = ((f.t, f.image) for f in sequence.frames())
     if convolve:
-        psf = wall_psf(recipe.aperture, aperture.sha256, camera_for(recipe), depth, recipe.render.mount)
-        frames = ((t, coded_image(image, psf, aperture.open_fraction)) for t, image in frames)
+        psf = wall_psf(recipe.aperture, aperture.sha256, widened(camera_for(recipe), 0, k), depth, recipe.render.mount)
+        frames = ((t, binned(coded_image(image, psf, aperture.open_fraction), k)) for t, image in frames)
     return events_to_frame(frames, recipe, camera.sensor.height, camera.sensor.width, emulator_seed, start)
 
 

@@ -62,8 +62,10 @@ class BankConfig:
     renderer: Literal["convolution", "mitsuba"] = "convolution"
     """``convolution``: the wall's sharp dot image (rendered by Mitsuba through an
     ideal pinhole) convolved with the rendered PSF at the wall's depth, exact for a
-    plane facing the camera in the pupil model, and free of aperture-sampling noise;
-    ``mitsuba``: every frame light-traced through the coded sensor."""
+    plane facing the camera in the pupil model, and free of aperture-sampling noise; on
+    ``render.supersample`` x ``supersample`` sub-pixels, as the layered renderer forms
+    rendered frames; ``mitsuba``: every frame by ``render``'s renderer through the coded
+    sensor."""
     sharp_spp: int = 4
     """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer
     (fixed Sobol paths, ``render.light_paths``: 4 leave less grain than 16 random ones)."""

@@ -5,6 +5,7 @@ motion step), and the settings that make training and evaluation recipes agree."
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -88,7 +89,9 @@ def test_training_and_evaluation_recipes_share_one_image_formation():
         assert len(values) == 1, (field, values)
     wall = load_recipe("planar_wall")
     clutter = load_recipe("clutter_eval")
-    assert f"clutter.depth_range=[{wall.layout.depth_min:g},{wall.layout.depth_max:g}]" in clutter.scenes.overrides
+    (override,) = [o for o in clutter.scenes.overrides if o.startswith("clutter.depth_range=")]
+    near, far = json.loads(override.split("=", 1)[1])
+    assert wall.layout.depth_min <= near and far <= wall.layout.depth_max
     box = load_recipe("box_obstacle_eval")
     assert wall.layout.depth_min <= min(box.scenes.distances) and max(box.scenes.distances) <= wall.layout.depth_max
 
@@ -115,28 +118,30 @@ def wall_statistics(frame: np.ndarray) -> dict[str, float]:
 
 
 @pytest.mark.slow
-def test_a_wall_by_both_paths_fires_alike():
-    """The same wall (1.0 m, albedo 0.5, a sideways drift) through the bank's convolution
-    renderer and end to end through the rendered path's (layered) renderer: events per
-    lit pixel and the share of lit pixels agree within 15 % (measured 2.6 % and 2.4 %,
-    README Results). With the wave PSF in one path only they differed by 30 % and 25 %."""
+@pytest.mark.parametrize("distance", [1.0, 2.5])
+def test_a_wall_by_both_paths_fires_alike(distance):
+    """The same wall (albedo 0.5, a sideways drift) through the bank's convolution
+    renderer and end to end through the rendered path's (layered) renderer: one image
+    formation, so the same share of lit pixels within 1.5 % and events per lit pixel
+    within 5 %. With the bank's sharp image on whole pixels (each dot integrated over a
+    pixel twice) its walls lit 3.4 % more pixels at 2.5 m; with the wave PSF in one path
+    only, 25 % fewer at 1.0 m (README Results)."""
     from optisim.factory import rendered
 
     common = ["camera.sensor.width=96", "camera.sensor.height=64", "motion.kind=linear",
               "motion.velocity=[0.1,0.0,0.0]"]
-    composed = load_recipe("quick", common + ["bank.albedo=[0.5,0.5]", "bank.depth_min=0.5", "bank.depth_max=3.0",
-                                              "bank.depth_count=6", "layout.depth_min=0.5"])
-    k = 3
-    depth = float(composed.bank.depths[k])
+    composed = load_recipe("quick", common + [
+        "bank.albedo=[0.5,0.5]", f"bank.depth_min={distance}", f"bank.depth_max={1.5 * distance}",
+        "bank.depth_count=2", f"layout.depth_min={distance}", f"layout.depth_max={1.5 * distance}"])
     m = bank.margin(composed)
-    by_bank = bank.render_entry(composed, bank.BankEntry(0, k, 0))[0, m:-m, m:-m]
+    by_bank = bank.render_entry(composed, bank.BankEntry(0, 0, 0))[0, m:-m, m:-m]
     end_to_end = load_recipe("quick", common + [
-        "kind=rendered", "scenes.scene=wall", f"scenes.distances=[{depth}]", "scenes.distance_key=objects.wall.distance",
-        "scenes.overrides=[\"objects.wall.albedo=0.5\"]", "render.spp=256"])
+        "kind=rendered", "scenes.scene=wall", f"scenes.distances=[{distance}]",
+        "scenes.distance_key=objects.wall.distance", "scenes.overrides=[\"objects.wall.albedo=0.5\"]"])
     by_render = rendered.render_sample(end_to_end, 0)[0][0]
     a, b = wall_statistics(by_bank), wall_statistics(by_render)
-    for key in a:
-        assert a[key] / b[key] == pytest.approx(1.0, abs=0.15), (key, a, b)
+    assert a["lit_fraction"] / b["lit_fraction"] == pytest.approx(1.0, abs=0.015), (a, b)
+    assert a["events_per_lit_pixel"] / b["events_per_lit_pixel"] == pytest.approx(1.0, abs=0.05), (a, b)
 
 
 def test_training_flips_across_the_baseline_are_refused(tmp_path):
