@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import check_output_dir
-from .run import BenchSettings, run_config
+from .run import SMALL_SET_LAYOUTS, BenchSettings, run_config
 
 APERTURE, FOCUS = "w", 0.5
 
@@ -21,8 +21,8 @@ def demo_settings(tiny: bool) -> BenchSettings:
         quick,
         depths=tuple(np.round(np.arange(0.3, 2.51, 0.1), 3)),
         train_sets=("augment.flip_horizontal=0.0", "samples=128", "shard_size=16", "bank.depth_count=12",
-                    "bank.phases=4"),
-        train_config_sets=("epochs=15", "model.max_depth=3.5"),
+                    "bank.phases=4", *SMALL_SET_LAYOUTS),
+        train_config_sets=("epochs=15",),
         eval_sets=("samples=9", "shard_size=3", "scenes.distances=[0.5,0.75,1.0,1.25,1.5,1.75,2.0,2.25,2.5]"),
     )
 

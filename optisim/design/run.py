@@ -35,6 +35,13 @@ from ..io import read_json, stable_hash, write_json
 from . import criteria
 
 
+#: Layouts of the CPU-sized training sets: a hundred samples are spent on the box
+#: benchmark's own depths (to 2.8 m) and mostly near, where the blur changes fastest;
+#: planar_wall's layouts (to 3.3 m, uniform in metres) suit its 2000 samples. Measured:
+#: the quick benchmark's L1 43-69 cm with those, 28-53 cm with these.
+SMALL_SET_LAYOUTS = ("layout.depth_max=2.8", 'layout.depth_prior="inverse"')
+
+
 @dataclasses.dataclass(frozen=True)
 class BenchSettings:
     """What the benchmark computes for every configuration."""
@@ -71,8 +78,8 @@ class BenchSettings:
         """A CPU-sized run: 18 configurations in about 15 minutes on 2 cores (README)."""
         return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
-                               "bank.phases=2"),
-                   train_config="quick", train_config_sets=("epochs=8", "bn_batches=2", "model.max_depth=3.5"),
+                               "bank.phases=2", *SMALL_SET_LAYOUTS),
+                   train_config="quick", train_config_sets=("epochs=8", "bn_batches=2"),
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"))
 
     @classmethod
@@ -80,8 +87,8 @@ class BenchSettings:
         """The smallest settings that exercise every stage (for tests and CI)."""
         return cls(depths=(0.4, 0.8, 1.6), psf_size=65, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
-                               "bank.phases=1", "bank.sharp_spp=2"),
-                   train_config="quick", train_config_sets=("epochs=1", "bn_batches=1", "model.max_depth=3.5"),
+                               "bank.phases=1", "bank.sharp_spp=2", *SMALL_SET_LAYOUTS),
+                   train_config="quick", train_config_sets=("epochs=1", "bn_batches=1"),
                    eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]"))
 
 
