@@ -38,7 +38,7 @@ from . import criteria
 #: Layouts of the CPU-sized training sets: a hundred samples are spent on the box
 #: benchmark's own depths (to 2.8 m) and mostly near, where the blur changes fastest;
 #: planar_wall's layouts (to 3.3 m, uniform in metres) suit its 2000 samples. Measured:
-#: the quick benchmark's L1 43-69 cm with those, 28-53 cm with these.
+#: the quick benchmark's L1 43-69 cm with those, 29-45 cm with these (README).
 SMALL_SET_LAYOUTS = ("layout.depth_max=2.8", 'layout.depth_prior="inverse"')
 
 
