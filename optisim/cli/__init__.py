@@ -59,10 +59,13 @@ def _raise_terminated(signum: int, frame: object) -> None:
 @contextlib.contextmanager
 def signals_raise():
     """While inside, SIGTERM and SIGHUP raise :class:`Terminated` (SIGINT already raises
-    KeyboardInterrupt), so every ``finally`` runs; the previous handlers come back after."""
+    KeyboardInterrupt), so every ``finally`` runs; the previous handlers come back after.
+    A signal the caller ignores (``nohup`` ignores SIGHUP) stays ignored."""
     previous = {}
     for sig in (signal.SIGTERM, signal.SIGHUP):
         with contextlib.suppress(ValueError, OSError):  # not the main thread, or no such signal here
+            if signal.getsignal(sig) is signal.SIG_IGN:
+                continue  # ignored by whoever started us (nohup): a closed terminal must not stop the run
             previous[sig] = signal.signal(sig, _raise_terminated)
     try:
         yield

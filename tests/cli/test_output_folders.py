@@ -125,13 +125,27 @@ def test_check_output_folder_accepts_absent_empty_and_marked(tmp_path):
         check_output_folder(tmp_path / "file", overwrite=True)
 
 
+def default_signals() -> None:
+    """In the child: the default action for the stop signals, whatever the test runner
+    inherited (a runner started by ``nohup`` or in the background ignores some)."""
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def ignore_hangup() -> None:
+    """In the child: SIGHUP ignored, as ``nohup`` leaves it."""
+    default_signals()
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_a_killed_run_removes_its_temporary_folder(tmp_path, sig):
     out = tmp_path / "bank"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen([sys.executable, "-m", "optisim.cli", "psf-bank", "--renderer", "wave",
                              "--depths", "0.3:2.5:0.0025", "--size", "129", "--out", str(out)],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
     try:
         deadline = time.monotonic() + 60
         while not any(p.name.startswith(".bank.tmp-") for p in tmp_path.iterdir()):
@@ -146,6 +160,27 @@ def test_a_killed_run_removes_its_temporary_folder(tmp_path, sig):
     assert proc.returncode == 128 + sig, err
     assert "partial output removed" in err.splitlines()[-1] and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_under_nohup_outlives_a_hangup(tmp_path):
+    out = tmp_path / "bank"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "optisim.cli", "psf-bank", "--renderer", "wave",
+                             "--depths", "0.3:2.5:0.02", "--size", "65", "--out", str(out)],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ignore_hangup)
+    try:
+        deadline = time.monotonic() + 60
+        while not any(p.name.startswith(".bank.tmp-") for p in tmp_path.iterdir()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run never started writing"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert len(list(out.glob("psf_*.exr"))) == 111 and (out / "bank.json").is_file()
 
 
 def test_event_frames_refuses_the_working_directory(refused, tmp_path, monkeypatch):
