@@ -138,48 +138,40 @@ def ignore_hangup() -> None:
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
-def test_a_killed_run_removes_its_temporary_folder(tmp_path, sig):
-    out = tmp_path / "bank"
+def signalled_bank_run(tmp_path, depths: str, size: int, preexec, sig, *, after: float, timeout: float):
+    """A ``psf-bank`` run into ``tmp_path/bank`` sent ``sig`` ``after`` seconds into
+    writing; returns (exit status, stderr)."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen([sys.executable, "-m", "optisim.cli", "psf-bank", "--renderer", "wave",
-                             "--depths", "0.3:2.5:0.0025", "--size", "129", "--out", str(out)],
+                             "--depths", depths, "--size", str(size), "--out", str(tmp_path / "bank")],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=default_signals)
+                            preexec_fn=preexec)
     try:
         deadline = time.monotonic() + 60
         while not any(p.name.startswith(".bank.tmp-") for p in tmp_path.iterdir()):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline, "the run never started writing"
             time.sleep(0.05)
-        time.sleep(0.3)
+        time.sleep(after)
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=timeout)
     finally:
         proc.kill()
-    assert proc.returncode == 128 + sig, err
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_a_killed_run_removes_its_temporary_folder(tmp_path, sig):
+    code, err = signalled_bank_run(tmp_path, "0.3:2.5:0.0025", 129, default_signals, sig, after=0.3, timeout=60)
+    assert code == 128 + sig, err
     assert "partial output removed" in err.splitlines()[-1] and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
 
 
 def test_a_run_under_nohup_outlives_a_hangup(tmp_path):
+    code, err = signalled_bank_run(tmp_path, "0.3:2.5:0.02", 65, ignore_hangup, signal.SIGHUP, after=0.0, timeout=120)
+    assert code == 0, err
     out = tmp_path / "bank"
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "optisim.cli", "psf-bank", "--renderer", "wave",
-                             "--depths", "0.3:2.5:0.02", "--size", "65", "--out", str(out)],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=ignore_hangup)
-    try:
-        deadline = time.monotonic() + 60
-        while not any(p.name.startswith(".bank.tmp-") for p in tmp_path.iterdir()):
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the run never started writing"
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGHUP)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0, err
     assert len(list(out.glob("psf_*.exr"))) == 111 and (out / "bank.json").is_file()
 
 
