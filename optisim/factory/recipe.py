@@ -69,9 +69,12 @@ class BankConfig:
     sharp_spp: int = 4
     """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer
     (fixed Sobol paths, ``render.light_paths``: 4 leave less grain than 16 random ones)."""
-    albedo: tuple[float, float] = (0.3, 0.6)
+    albedo: tuple[float, float] = (0.2, 0.6)
     """Range of the wall's near-infrared reflectance; each bank frame draws one (real
-    surfaces differ, and the event count depends on the dots' brightness)."""
+    surfaces differ, and the event count depends on the dots' brightness). The default
+    spans the rock-and-moss textures' range (rock 0.2-0.35, moss 0.4-0.6), which the
+    rendered scenes are covered in: the events of dots on a surface darker than any in
+    training lie outside what the network learnt depth from."""
     seed: int = 0
     """Seed of the bank's renders and sensor noise (not the dataset's seed, so that
     datasets with other seeds share the bank)."""
