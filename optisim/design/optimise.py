@@ -271,7 +271,7 @@ def sharp_walls(recipe, on_frame: Callable[[], None] | None = None, with_times: 
                                       recipe.projector, render, recipe.rig, trajectory, start)
             sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
             times = sequence.times() if times is None else times  # one time grid for every depth
-            per_depth.append(np.stack([f.image for f in sequence.frames(times)]))
+            per_depth.append(np.stack([image for _, image in sequence.images(times)]))
             if on_frame is not None:
                 on_frame()
         out.append(np.stack(per_depth))

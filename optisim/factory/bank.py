@@ -193,7 +193,7 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     renderer = scene_renderer(wall_scene(depth, albedo), widened(camera, 0, k), mask, recipe.projector, render,
                               recipe.rig, trajectory, start)
     sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
-    frames = ((f.t, f.image) for f in sequence.frames())
+    frames = sequence.images()
     if convolve:
         psf = wall_psf(recipe.aperture, aperture.sha256, widened(camera_for(recipe), 0, k), depth, recipe.render.mount)
         frames = ((t, binned(coded_image(image, psf, aperture.open_fraction), k)) for t, image in frames)

@@ -74,7 +74,7 @@ def render_sample(recipe: Recipe, index: int) -> tuple[np.ndarray, np.ndarray, n
     """Sample ``index``: (event frame (C, H, W), depth (H, W), valid (H, W), object distance, seed)."""
     setup = sample_setup(recipe, index)
     sequence, camera = setup.sequence, setup.sequence.camera
-    frame = events_to_frame(((f.t, f.image) for f in sequence.frames()), recipe, camera.sensor.height,
+    frame = events_to_frame(sequence.images(), recipe, camera.sensor.height,
                             camera.sensor.width, setup.emulator_seed, setup.start)
     depth = sequence.depth_at(setup.start + recipe.sequence.window / 2)  # mid-window, after the warm-up
     valid = (depth > 0) & (depth <= recipe.scenes.max_depth)

@@ -174,6 +174,13 @@ class SequenceRenderer:
             self._move(float(t))
             yield SequenceFrame(index, float(t), self.renderer.render(), self.renderer.depth())
 
+    def images(self, times: np.ndarray | None = None) -> Iterator[tuple[float, np.ndarray]]:
+        """(t, image) at each timestamp, without the depth maps :meth:`frames` casts too
+        (a quarter of a bank frame's time; event frames need only the images)."""
+        for t in self.times() if times is None else times:
+            self._move(float(t))
+            yield float(t), self.renderer.render()
+
     def depth_at(self, t: float) -> np.ndarray:
         """Ground-truth z-depth at time t (the training target is the mid-window depth)."""
         self._move(t)

@@ -11,7 +11,7 @@ class _NoFrames:
     def __init__(self, *args, **kwargs):
         pass
 
-    def frames(self):
+    def images(self):
         return iter(())
 
 

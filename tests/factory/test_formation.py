@@ -51,7 +51,7 @@ class _Capture:
         _Capture.seen.append(config)
         self.camera = CameraConfig.preset("small")
 
-    def frames(self):
+    def images(self):
         return iter(())
 
     def depth_at(self, t):

@@ -125,6 +125,21 @@ def test_same_seed_same_sequence():
     assert not np.array_equal(a[0], a[-1])  # and the motion does change the image
 
 
+
+@pytest.mark.parametrize("renderer_kind", ["traced", "layered"])
+def test_images_are_the_frames_without_their_depth(renderer_kind):
+    """The event paths take images() (no depth cast per frame): the same times and images."""
+    rig, trajectory, projector = Rig(), LinearTranslation(), ProjectorConfig()
+
+    def sequence():
+        renderer = scene_renderer(wall(), SMALL, np.ones((8, 8), np.float32), projector,
+                                  RenderConfig(spp=2, renderer=renderer_kind), rig, trajectory)
+        return SequenceRenderer(renderer, trajectory, rig, projector, SequenceConfig(window=0.005))
+
+    frames, images = list(sequence().frames()), list(sequence().images())
+    assert len(images) == len(frames) >= 2
+    assert all(t == f.t and np.array_equal(image, f.image) for (t, image), f in zip(images, frames))
+
 def test_bad_scene_file_is_one_line_and_writes_nothing(cli, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[objects.box]\ntype = \"box\"\ndistance = 1.0\nsize = [1, -1, 1]\n")
