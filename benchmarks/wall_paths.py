@@ -2,17 +2,25 @@
 rendered path (the layered renderer, and with ``--traced`` also the reference that
 light-traces every path through the coded sensor), on the small camera's centre.
 
-The wall (albedo 0.5, at 1.0 m or ``--depth``) drifts sideways at 0.1 m/s; prints events
+The wall (albedo 0.5 or ``--albedo``, at 1.0 m or ``--depth``) drifts sideways at 0.1 m/s; prints events
 per lit pixel, the share of lit pixels and the events per dot of each, with the sensor
 warmed up (``warmup``, both paths) and started fresh at the window (``warmup = 0``).
 
+With ``--servo N`` the wall is seen as the recipes see it instead, under the servo rig's
+rocking, over N windows in each path (the bank's N phases of planar_wall; N rendered
+box-benchmark samples of the wall, whose window starts are drawn at random): the mean
+and its standard error of the lit share, the events per frame and per lit pixel.
+
     .venv/bin/python benchmarks/wall_paths.py [--size 96x64] [--depth 1.0] [--traced] [--spp 256]
+    .venv/bin/python benchmarks/wall_paths.py --servo 32 [--size 160x96] [--depth 2.5] [--albedo 0.45]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+
+import numpy as np
 
 from optisim.factory import bank, rendered
 from optisim.factory.compare import dots
@@ -26,14 +34,54 @@ def stats(frame) -> str:
             f"{counts.mean():6.2f} events per dot ({counts.size} dots)")
 
 
+def mean_and_error(values) -> str:
+    values = np.asarray(values, dtype=np.float64)
+    return f"{values.mean():.4g} +- {values.std(ddof=1) / np.sqrt(values.size):.2g}"
+
+
+def servo_stats(frames) -> str:
+    lit = [(f.sum(0) > 0).mean() for f in frames]
+    events = [f.sum() for f in frames]
+    per_lit = [f.sum(0)[f.sum(0) > 0].mean() for f in frames]
+    return (f"lit {mean_and_error(lit)}, events per frame {mean_and_error(events)}, "
+            f"events per lit pixel {mean_and_error(per_lit)}")
+
+
+def servo_windows(width: int, height: int, depth: float, albedo: float, windows: int) -> None:
+    """The wall under the recipes' servo motion, over many windows in both paths."""
+    common = [f"camera.sensor.width={width}", f"camera.sensor.height={height}"]
+    composed = load_recipe("planar_wall", common + [
+        f"bank.albedo=[{albedo},{albedo}]", f"bank.depth_min={depth}", f"bank.depth_max={1.5 * depth}",
+        "bank.depth_count=2", f"bank.phases={windows}", f"layout.depth_min={depth}",
+        f"layout.depth_max={1.5 * depth}"])
+    m = bank.margin(composed)
+    t0 = time.perf_counter()
+    by_bank = [bank.render_entry(composed, bank.BankEntry(0, 0, p))[:, m:-m, m:-m] for p in range(windows)]
+    print(f"servo, wall at {depth:.2f} m, albedo {albedo}, {windows} windows, bank:     {servo_stats(by_bank)} "
+          f"({time.perf_counter() - t0:.0f} s)")
+    end_to_end = load_recipe("box_obstacle_eval", common + [
+        "scenes.scene=wall", f"scenes.distances=[{depth}]", f"samples={windows}",
+        "scenes.distance_key=objects.wall.distance", f"scenes.overrides=[\"objects.wall.albedo={albedo}\"]"])
+    t0 = time.perf_counter()
+    by_render = [rendered.render_sample(end_to_end, i)[0] for i in range(windows)]
+    print(f"servo, wall at {depth:.2f} m, albedo {albedo}, {windows} windows, rendered: {servo_stats(by_render)} "
+          f"({time.perf_counter() - t0:.0f} s)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="96x64", help="sensor WIDTHxHEIGHT, pixels")
     parser.add_argument("--depth", type=float, default=1.0, help="the wall's distance, metres")
     parser.add_argument("--traced", action="store_true", help="also the traced renderer (the reference)")
     parser.add_argument("--spp", type=int, default=256, help="light paths per pixel of the traced renderer")
+    parser.add_argument("--servo", type=int, default=0, metavar="N",
+                        help="the recipes' servo motion over N windows in each path instead of a drift")
+    parser.add_argument("--albedo", type=float, default=0.5, help="the wall's albedo")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
+    if args.servo:
+        servo_windows(width, height, args.depth, args.albedo, args.servo)
+        return
     common = [f"camera.sensor.width={width}", f"camera.sensor.height={height}", "motion.kind=linear",
               "motion.velocity=[0.1,0.0,0.0]"]
     for warmup in (None, 0.0):
@@ -41,8 +89,8 @@ def main() -> None:
         # a two-depth bank whose first depth is the wall's
         near, far = args.depth, 1.5 * args.depth
         composed = load_recipe("quick", common + extra + [
-            "bank.albedo=[0.5,0.5]", f"bank.depth_min={near}", f"bank.depth_max={far}", "bank.depth_count=2",
-            f"layout.depth_min={near}", f"layout.depth_max={far}"])
+            f"bank.albedo=[{args.albedo},{args.albedo}]", f"bank.depth_min={near}", f"bank.depth_max={far}",
+            "bank.depth_count=2", f"layout.depth_min={near}", f"layout.depth_max={far}"])
         depth = float(composed.bank.depths[0])
         m = bank.margin(composed)
         label = f"warm-up {composed.warmup * 1e3:.0f} ms, wall at {depth:.2f} m"
@@ -52,7 +100,8 @@ def main() -> None:
         for renderer in ("layered", "traced") if args.traced else ("layered",):
             end_to_end = load_recipe("quick", common + extra + [
                 "kind=rendered", "scenes.scene=wall", f"scenes.distances=[{depth}]",
-                "scenes.distance_key=objects.wall.distance", "scenes.overrides=[\"objects.wall.albedo=0.5\"]",
+                "scenes.distance_key=objects.wall.distance",
+                f"scenes.overrides=[\"objects.wall.albedo={args.albedo}\"]",
                 f"render.renderer=\"{renderer}\"", f"render.spp={args.spp}"])
             t0 = time.perf_counter()
             by_render = rendered.render_sample(end_to_end, 0)[0][0]
