@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the whole pipeline on small defaults and write a report",
                        description="PSF bank of the W aperture at Z_f = 0.5 m, an event-frame bank and a composed "
                                    "dataset, the quick network trained on it, evaluated on a rendered box-obstacle "
-                                   "set, and a report with pictures. About 3.5 minutes on 2 CPU cores.")
+                                   "set, and a report with pictures. About 4 minutes on 2 CPU cores.")
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output directory (default demo-out)")
     p.add_argument("--workers", type=checks.integer(1, 1025), default=2, help="worker processes for the datasets (default 2)")
     p.add_argument("--tiny", action="store_true", help="the smallest settings (seconds, no accuracy; for CI)")
