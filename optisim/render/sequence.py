@@ -170,9 +170,8 @@ class SequenceRenderer:
 
     def frames(self, times: np.ndarray | None = None) -> Iterator[SequenceFrame]:
         """Render each timestamp in turn (a generator: one frame in memory at a time)."""
-        for index, t in enumerate(self.times() if times is None else times):
-            self._move(float(t))
-            yield SequenceFrame(index, float(t), self.renderer.render(), self.renderer.depth())
+        for index, (t, image) in enumerate(self.images(times)):
+            yield SequenceFrame(index, t, image, self.renderer.depth())  # the pose of t, set by images()
 
     def images(self, times: np.ndarray | None = None) -> Iterator[tuple[float, np.ndarray]]:
         """(t, image) at each timestamp, without the depth maps :meth:`frames` casts too

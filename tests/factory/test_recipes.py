@@ -52,7 +52,6 @@ def test_the_training_banks_depths_and_the_layered_layers_are_a_fraction_of_a_pi
         assert load_recipe(name).render.layer_step <= 0.2
 
 
-
 def test_the_training_banks_albedos_cover_every_rendered_evaluation_surface():
     """Events depend on the dots' brightness: a bank whose walls are all brighter than the
     bare rock of the rendered scenes trains a network on counts it never meets there."""
@@ -65,6 +64,7 @@ def test_the_training_banks_albedos_cover_every_rendered_evaluation_surface():
         for obj in scene.all_objects.values():
             a, b = obj.texture.albedo_range if obj.texture is not None else (obj.reflectance, obj.reflectance)
             assert lo <= a and b <= hi, (name, obj, (lo, hi))
+
 
 def test_overrides_reach_nested_fields():
     recipe = load_recipe("quick", ["camera.lens.focus_distance=0.75", "bank.phases=2", "events.preset=clean"])

@@ -125,7 +125,6 @@ def test_same_seed_same_sequence():
     assert not np.array_equal(a[0], a[-1])  # and the motion does change the image
 
 
-
 @pytest.mark.parametrize("renderer_kind", ["traced", "layered"])
 def test_images_are_the_frames_without_their_depth(renderer_kind):
     """The event paths take images() (no depth cast per frame): the same times and images."""
