@@ -18,7 +18,7 @@ def tree_digest(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture
-def refused(cli, tmp_path):
+def assert_refused(cli, tmp_path):
     """Run the CLI on bad input inside ``tmp_path`` and check what a refusal must be:
     exit 2, exactly one stderr line naming each fragment, no traceback, and the folder's
     files byte for byte as before (nothing written, nothing removed). Returns the line."""

@@ -9,7 +9,7 @@ import pytest
 
 from optisim.apertures import load_aperture
 
-from refusal import refused  # noqa: F401  (fixture)
+from refusal import assert_refused  # noqa: F401  (fixture)
 
 HEADER = '<svg xmlns="http://www.w3.org/2000/svg" width="9mm" height="9mm" viewBox="-4.5 -4.5 9 9">'
 
@@ -44,10 +44,10 @@ def test_a_square_is_clipped_to_the_9_mm_stop(cli, tmp_path):
                                               for k in range(300_000)) + ' Z"/>', ("path segments", "200000")),
     ('<circle cx="30" r="1" fill="white"/>', ("outside the 9 mm frame disc",)),
 ])
-def test_masks_beyond_the_limits_are_refused_quickly(refused, tmp_path, body, fragments):
+def test_masks_beyond_the_limits_are_refused_quickly(assert_refused, tmp_path, body, fragments):
     mask = svg(tmp_path, body)
     started = time.perf_counter()
-    refused("aperture", "check", mask, fragments=(str(mask), *fragments))
+    assert_refused("aperture", "check", mask, fragments=(str(mask), *fragments))
     assert time.perf_counter() - started < 10  # the unbounded versions took 20 s to minutes
 
 
@@ -68,5 +68,5 @@ def test_check_summarises_unless_verbose(cli, tmp_path):
     (["check", "w", "--nozzle", "inf"], ("--nozzle",)),
     (["info", "w", "--focal-length-mm", "1e300"], ("--focal-length-mm",)),
 ])
-def test_aperture_sizes_are_bounded(refused, tmp_path, args, fragments):
-    refused("aperture", *[a.format(d=tmp_path) for a in args], fragments=fragments)
+def test_aperture_sizes_are_bounded(assert_refused, tmp_path, args, fragments):
+    assert_refused("aperture", *[a.format(d=tmp_path) for a in args], fragments=fragments)

@@ -11,7 +11,7 @@ import pytest
 from optisim.events import Events
 from optisim.events.dsec import write_events
 
-from refusal import refused  # noqa: F401  (fixture)
+from refusal import assert_refused  # noqa: F401  (fixture)
 
 
 def npz(path, t, frames=None):
@@ -37,22 +37,22 @@ def foreign_event_file(path, xs, ys, width=None, height=None):
     (np.linspace(0, 5000, 5), ("t spans 5000 s", "at most 4295 s")),
     (np.linspace(0, 1000, 5000), ("1000 s", "--allow-large")),
 ])
-def test_events_refuses_times_before_emulating(refused, tmp_path, times, fragments):
+def test_events_refuses_times_before_emulating(assert_refused, tmp_path, times, fragments):
     source = npz(tmp_path / "frames.npz", times)
-    refused("events", source, "--out", tmp_path / "ev.h5", fragments=(str(source), *fragments))
+    assert_refused("events", source, "--out", tmp_path / "ev.h5", fragments=(str(source), *fragments))
 
 
-def test_events_refuses_object_arrays_without_suggesting_pickle(refused, tmp_path):
+def test_events_refuses_object_arrays_without_suggesting_pickle(assert_refused, tmp_path):
     source = tmp_path / "obj.npz"
     np.savez(source, frames=np.array([1, "a"], dtype=object), t=np.array([0.0, 1e-3]))
-    line = refused("events", source, "--out", tmp_path / "ev.h5", fragments=(str(source), "numeric arrays"))
+    line = assert_refused("events", source, "--out", tmp_path / "ev.h5", fragments=(str(source), "numeric arrays"))
     assert "pickle" not in line
 
 
 @pytest.mark.parametrize("args", [["--seed", "-1"], ["--seed", "4294967296"], ["--set", "nonsense=1"]])
-def test_events_refuses_options(refused, tmp_path, args):
+def test_events_refuses_options(assert_refused, tmp_path, args):
     source = npz(tmp_path / "frames.npz", np.arange(3) * 1e-3)
-    refused("events", source, "--out", tmp_path / "ev.h5", *args, fragments=(args[0],))
+    assert_refused("events", source, "--out", tmp_path / "ev.h5", *args, fragments=(args[0],))
 
 
 @pytest.mark.parametrize("args, fragments", [
@@ -61,23 +61,23 @@ def test_events_refuses_options(refused, tmp_path, args):
     (["--window", "inf"], ("--window", "finite")),
     (["--width", "0", "--height", "4"], ("--width",)),
 ])
-def test_event_frames_refuses_options(refused, tmp_path, args, fragments):
+def test_event_frames_refuses_options(assert_refused, tmp_path, args, fragments):
     source = foreign_event_file(tmp_path / "ev.h5", [1, 2], [1, 2], 4, 4)
-    refused("event-frames", source, "--out", tmp_path / "frames", *args, fragments=fragments)
+    assert_refused("event-frames", source, "--out", tmp_path / "frames", *args, fragments=fragments)
 
 
-def test_event_frames_refuses_a_huge_stack(refused, tmp_path):
+def test_event_frames_refuses_a_huge_stack(assert_refused, tmp_path):
     source = foreign_event_file(tmp_path / "ev.h5", [1, 2], [1, 2])
     with h5py.File(source, "r+") as f:
         f.attrs["t_end"] = 10**9  # 1000 s of recording: 1e6 windows of 1 ms
-    refused("event-frames", source, "--window", "0.001", "--out", tmp_path / "frames",
+    assert_refused("event-frames", source, "--window", "0.001", "--out", tmp_path / "frames",
             fragments=("event frames", "--allow-large"))
 
 
-def test_a_stray_event_does_not_make_a_huge_sensor(refused, cli, tmp_path):
+def test_a_stray_event_does_not_make_a_huge_sensor(assert_refused, cli, tmp_path):
     source = foreign_event_file(tmp_path / "ev.h5", [3, 5, 60000], [2, 4, 1])
-    refused("event-frames", source, "--out", tmp_path / "frames", fragments=("--width and --height", "60001"))
-    refused("event-frames", source, "--width", "64", "--height", "48", "--out", tmp_path / "frames",
+    assert_refused("event-frames", source, "--out", tmp_path / "frames", fragments=("--width and --height", "60001"))
+    assert_refused("event-frames", source, "--width", "64", "--height", "48", "--out", tmp_path / "frames",
             fragments=("x = 60000", "outside that sensor"))
 
 
@@ -105,5 +105,5 @@ def test_a_small_guess_is_used_and_said(cli, tmp_path):
     (["infer", "in.h5", "--model", "run", "--out", "o", "--window", "0"], "--window"),
     (["infer", "in.h5", "--model", "run", "--out", "o", "--start", "-1"], "--start"),
 ])
-def test_convert_and_infer_times_must_be_finite_and_in_range(refused, args, fragment):
-    refused(*args, fragments=(fragment,))
+def test_convert_and_infer_times_must_be_finite_and_in_range(assert_refused, args, fragment):
+    assert_refused(*args, fragments=(fragment,))

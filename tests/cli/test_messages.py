@@ -11,7 +11,7 @@ from optisim import __version__
 from optisim.cli._checks import ALLOW_LARGE, LIMITS
 from optisim.config import CameraConfig
 
-from refusal import refused  # noqa: F401  (fixture)
+from refusal import assert_refused  # noqa: F401  (fixture)
 
 REPO = Path(__file__).resolve().parents[2]
 README = (REPO / "README.md").read_text()
@@ -22,8 +22,8 @@ def test_version(cli):
     assert result.code == 0 and result.out.strip() == f"optisim {__version__}"
 
 
-def test_a_set_mistake_names_set_not_the_recipe(refused, tmp_path):
-    line = refused("dataset", "build", "quick", "--set", "samples=-1", "--out", tmp_path / "d",
+def test_a_set_mistake_names_set_not_the_recipe(assert_refused, tmp_path):
+    line = assert_refused("dataset", "build", "quick", "--set", "samples=-1", "--out", tmp_path / "d",
                    fragments=("--set 'samples=-1'", "at least 1"))
     assert ".toml" not in line
 
@@ -32,26 +32,27 @@ def test_a_set_mistake_names_set_not_the_recipe(refused, tmp_path):
     (["samples=1000000"], ("1000000 samples", "20000", "--allow-large")),
     (["samples=20000", "camera.sensor.width=1280", "camera.sensor.height=720"], ("1280 x 720", "GiB")),
 ])
-def test_dataset_build_refuses_a_huge_recipe(refused, tmp_path, sets, fragments):
-    refused("dataset", "build", "quick", *[a for s in sets for a in ("--set", s)], "--out", tmp_path / "d",
+def test_dataset_build_refuses_a_huge_recipe(assert_refused, tmp_path, sets, fragments):
+    assert_refused("dataset", "build", "quick", *[a for s in sets for a in ("--set", s)], "--out", tmp_path / "d",
             fragments=fragments)
 
 
-def test_a_mistake_in_the_recipe_file_names_the_file(refused, tmp_path):
+def test_a_mistake_in_the_recipe_file_names_the_file(assert_refused, tmp_path):
     recipe = tmp_path / "bad.toml"
     recipe.write_text((REPO / "train" / "quick.toml").read_text() + "\nepochs = -3\n"
                       if "epochs" not in (REPO / "train" / "quick.toml").read_text()
                       else re.sub(r"(?m)^epochs\s*=.*$", "epochs = -3", (REPO / "train" / "quick.toml").read_text()))
-    refused("train", recipe, "--data", tmp_path / "none", "--out", tmp_path / "run", fragments=(str(recipe), "epochs"))
-    refused("train", "quick", "--set", "epochs=-1", "--data", tmp_path / "none", "--out", tmp_path / "run",
+    assert_refused("train", recipe, "--data", tmp_path / "none", "--out", tmp_path / "run",
+                   fragments=(str(recipe), "epochs"))
+    assert_refused("train", "quick", "--set", "epochs=-1", "--data", tmp_path / "none", "--out", tmp_path / "run",
             fragments=("--set 'epochs=-1'",))
 
 
-def test_the_example_in_the_set_error_is_a_valid_key(refused, tmp_path):
+def test_the_example_in_the_set_error_is_a_valid_key(assert_refused, tmp_path):
     from optisim.cli.render import _section
     from optisim.factory.recipe import load_recipe
 
-    line = refused("render", "wall", "--set", "nokey", "--out", tmp_path / "f.exr", fragments=("--set",))
+    line = assert_refused("render", "wall", "--set", "nokey", "--out", tmp_path / "f.exr", fragments=("--set",))
     render_key, dataset_key = re.findall(r"e\.g\. (\S+)=\S+ \(render\) or (\S+)=\S+ \(dataset build\)", line)[0]
     section, _, rest = render_key.partition(".")
     assert section == "camera"
@@ -85,8 +86,8 @@ def test_readme_limits_table_lists_every_limit_and_its_flag():
 @pytest.mark.parametrize("args", [["psf-bank", "--out", "x", "--seed", "-1"], ["render", "wall", "--spp", "0"],
                                   ["event-frames", "x.h5", "--out", "y", "--bins", "0"],
                                   ["dataset", "build", "quick", "--out", "x", "--workers", "0"]])
-def test_usage_errors_are_one_line_with_exit_2(refused, args):
-    refused(*args, fragments=(args[-2],))
+def test_usage_errors_are_one_line_with_exit_2(assert_refused, args):
+    assert_refused(*args, fragments=(args[-2],))
 
 
 def test_the_tour_runs_top_to_bottom_without_refusals():

@@ -20,7 +20,7 @@ import pytest
 from optisim.errors import OptisimError
 from optisim.io import MARKER, atomic_dir, check_output_folder
 
-from refusal import refused, user_folder  # noqa: F401  (fixtures)
+from refusal import assert_refused, user_folder  # noqa: F401  (fixtures)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -44,20 +44,20 @@ RESUMING = {"train", "demo", "bench apertures", "design aperture"}
 
 @pytest.mark.parametrize("verb, overwrite", [(v, o) for v in FOLDER_VERBS for o in (False, True)
                                              if not (v in RESUMING and o)])
-def test_a_folder_of_the_users_is_never_replaced(refused, user_folder, verb, overwrite):
+def test_a_folder_of_the_users_is_never_replaced(assert_refused, user_folder, verb, overwrite):
     args = [*FOLDER_VERBS[verb], "--out", user_folder] + (["--overwrite"] if overwrite else [])
-    line = refused(*args, fragments=(str(user_folder), "not written by optisim"))
+    line = assert_refused(*args, fragments=(str(user_folder), "not written by optisim"))
     assert "--overwrite" in line or verb in RESUMING
     assert (user_folder / "notes.txt").read_text() == "my notes\n"
 
 
-def test_psf_bank_replaces_only_its_own_folder_and_only_with_overwrite(cli, refused, tmp_path):
+def test_psf_bank_replaces_only_its_own_folder_and_only_with_overwrite(cli, assert_refused, tmp_path):
     out = tmp_path / "bank"
     args = ["psf-bank", "--renderer", "wave", "--depths", "0.5,1", "--size", "65", "--out", out]
     assert cli(*args).code == 0
     assert (out / MARKER).is_file() and (out / "bank.json").is_file()
     (tmp_path / "beside.txt").write_text("keep")
-    refused(*args, fragments=(str(out), "--overwrite"))
+    assert_refused(*args, fragments=(str(out), "--overwrite"))
     first = (out / "psf_1.000m.exr").stat().st_mtime_ns
     assert cli(*args, "--overwrite", "--depths", "0.5,1,2").code == 0
     assert (out / "psf_2.000m.exr").is_file() and (out / "psf_1.000m.exr").stat().st_mtime_ns != first
@@ -102,15 +102,15 @@ def test_a_folder_that_appears_meanwhile_is_not_replaced(tmp_path):
     (["export", "no-run", "--onnx", "{d}/net.onnx"], "net.onnx"),
     (["convert", "{d}/in.h5", "{d}/out.raw"], "out.raw"),
 ])
-def test_a_file_is_not_clobbered_without_overwrite(refused, tmp_path, args, existing):
+def test_a_file_is_not_clobbered_without_overwrite(assert_refused, tmp_path, args, existing):
     (tmp_path / existing).write_bytes(b"the user's bytes")
-    refused(*[a.format(d=tmp_path) for a in args], fragments=(existing, "--overwrite"))
+    assert_refused(*[a.format(d=tmp_path) for a in args], fragments=(existing, "--overwrite"))
 
 
-def test_output_under_a_pseudo_filesystem_is_one_line(refused):
-    refused("psf-bank", "--renderer", "wave", "--depths", "0.5", "--out", "/proc/optisim-out/bank",
+def test_output_under_a_pseudo_filesystem_is_one_line(assert_refused):
+    assert_refused("psf-bank", "--renderer", "wave", "--depths", "0.5", "--out", "/proc/optisim-out/bank",
             fragments=("/proc",))
-    refused("plot", "blur-sensitivity", "--out", "/proc/self/optisim-out", fragments=("/proc/self",))
+    assert_refused("plot", "blur-sensitivity", "--out", "/proc/self/optisim-out", fragments=("/proc/self",))
 
 
 def test_check_output_folder_accepts_absent_empty_and_marked(tmp_path):
@@ -175,23 +175,24 @@ def test_a_run_under_nohup_outlives_a_hangup(tmp_path):
     assert len(list(out.glob("psf_*.exr"))) == 111 and (out / "bank.json").is_file()
 
 
-def test_event_frames_refuses_the_working_directory(refused, tmp_path, monkeypatch):
+def test_event_frames_refuses_the_working_directory(assert_refused, tmp_path, monkeypatch):
     (tmp_path / "keep.txt").write_text("keep")
     monkeypatch.chdir(tmp_path)
-    refused("event-frames", "x.h5", "--out", ".", fragments=("not written by optisim",))
+    assert_refused("event-frames", "x.h5", "--out", ".", fragments=("not written by optisim",))
     assert np.array_equal(sorted(p.name for p in tmp_path.iterdir()), ["keep.txt"])
 
 
-def test_a_run_stopped_before_its_first_epoch_is_trains_own(refused, tmp_path):
+def test_a_run_stopped_before_its_first_epoch_is_trains_own(assert_refused, tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "run.json").write_text("{}")  # what train leaves before its first checkpoint
-    line = refused("train", "quick", "--data", tmp_path / "none", "--out", run, fragments=("no such dataset",))
+    line = assert_refused("train", "quick", "--data", tmp_path / "none", "--out", run, fragments=("no such dataset",))
     assert "not written by optisim" not in line
 
 
-def test_a_refused_command_leaves_no_empty_folders(refused, tmp_path):
-    refused("psf-bank", "--depths", "0.3:2.5:0.0000001", "--out", tmp_path / "a" / "b" / "bank",
+def test_a_refused_command_leaves_no_empty_folders(assert_refused, tmp_path):
+    assert_refused("psf-bank", "--depths", "0.3:2.5:0.0000001", "--out", tmp_path / "a" / "b" / "bank",
             fragments=("--allow-large",))
-    refused("render", "wall", "--seed", "7", "--spp", "0", "--out", tmp_path / "c" / "f.exr", fragments=("--spp",))
+    assert_refused("render", "wall", "--seed", "7", "--spp", "0", "--out", tmp_path / "c" / "f.exr",
+                   fragments=("--spp",))
     assert list(tmp_path.iterdir()) == []

@@ -11,7 +11,7 @@ import pytest
 from optisim.io import read_exr
 from optisim.optics.thin_lens import blur_diameter_px
 
-from refusal import refused  # noqa: F401  (fixture)
+from refusal import assert_refused  # noqa: F401  (fixture)
 
 HEADER = '<svg xmlns="http://www.w3.org/2000/svg" width="9mm" height="9mm" viewBox="-4.5 -4.5 9 9">'
 
@@ -34,14 +34,14 @@ HEADER = '<svg xmlns="http://www.w3.org/2000/svg" width="9mm" height="9mm" viewB
     (["--focus", "0.501,0.502"], ("zf0.50",)),
     (["--renderer", "mitsuba", "--spp", "1000000"], ("23 PSFs of 129 x 129 px at 1000000 spp", "--allow-large")),
 ])
-def test_psf_bank_refuses(refused, tmp_path, args, fragments):
-    refused("psf-bank", "--renderer", "wave", "--depths", "0.3:2.5:0.1", "--out", tmp_path / "bank", *args,
+def test_psf_bank_refuses(assert_refused, tmp_path, args, fragments):
+    assert_refused("psf-bank", "--renderer", "wave", "--depths", "0.3:2.5:0.1", "--out", tmp_path / "bank", *args,
             fragments=fragments)
 
 
-def test_psf_bank_size_refusal_matches_eq1(refused, tmp_path):
+def test_psf_bank_size_refusal_matches_eq1(assert_refused, tmp_path):
     """In ray optics the patch needed is the Eq. 1 blur disc of the open 9 mm stop plus a 2 px edge each side."""
-    line = refused("psf-bank", "--aperture", "open", "--no-diffraction", "--depths", "0.1",
+    line = assert_refused("psf-bank", "--aperture", "open", "--no-diffraction", "--depths", "0.1",
                    "--out", tmp_path / "b", fragments=("--size 129",))
     blur = float(blur_diameter_px(0.1, 0.016, 16 / 9, 0.5, 4.86e-6))
     need = math.ceil(blur) + 4
@@ -60,12 +60,12 @@ def test_the_patch_check_lets_through_a_psf_that_fits(cli, tmp_path):
     assert json.loads((out / "bank.json").read_text())["size_px"] == 65
 
 
-def test_a_mask_outside_the_disc_is_one_line(refused, tmp_path):
+def test_a_mask_outside_the_disc_is_one_line(assert_refused, tmp_path):
     mask = tmp_path / "outside.svg"
     mask.write_text(HEADER + '<circle cx="20" r="1" fill="white"/></svg>')
-    refused("psf-bank", "--aperture", mask, "--renderer", "wave", "--depths", "0.5", "--out", tmp_path / "b",
+    assert_refused("psf-bank", "--aperture", mask, "--renderer", "wave", "--depths", "0.5", "--out", tmp_path / "b",
             fragments=("outside the 9 mm frame disc",))
-    refused("render", "wall", "--aperture", mask, "--out", tmp_path / "f.exr", fragments=("outside the 9 mm",))
+    assert_refused("render", "wall", "--aperture", mask, "--out", tmp_path / "f.exr", fragments=("outside the 9 mm",))
 
 
 @pytest.mark.parametrize("args, fragments", [
@@ -77,13 +77,13 @@ def test_a_mask_outside_the_disc_is_one_line(refused, tmp_path):
     (["--set", "bad"], ("--set 'bad'", "key=value")),
     (["--spp", "1000000", "--preset", "small"], ("320 x 180 px at 1000000 spp", "--allow-large")),
 ])
-def test_render_refuses(refused, tmp_path, args, fragments):
-    line = refused("render", "wall", "--out", tmp_path / "f.exr", *args, fragments=fragments)
+def test_render_refuses(assert_refused, tmp_path, args, fragments):
+    line = assert_refused("render", "wall", "--out", tmp_path / "f.exr", *args, fragments=fragments)
     assert "wall.toml" not in line or "wal'" not in line  # a --set mistake does not blame the scene file
 
 
-def test_render_wants_an_exr_name(refused, tmp_path):
-    refused("render", "wall", "--out", tmp_path / "f.png", fragments=(".exr",))
+def test_render_wants_an_exr_name(assert_refused, tmp_path):
+    assert_refused("render", "wall", "--out", tmp_path / "f.png", fragments=(".exr",))
 
 
 @pytest.mark.parametrize("args, fragments", [
@@ -94,8 +94,8 @@ def test_render_wants_an_exr_name(refused, tmp_path):
     (["--start", "-1"], ("--start",)),
     (["--fixed-rate", "1000", "--spp", "100000", "--preset", "small"], ("x 51 frames", "light paths")),
 ])
-def test_render_sequence_refuses_before_rendering(refused, tmp_path, args, fragments):
-    refused("render-sequence", "wall", "--out", tmp_path / "seq", *args, fragments=fragments)
+def test_render_sequence_refuses_before_rendering(assert_refused, tmp_path, args, fragments):
+    assert_refused("render-sequence", "wall", "--out", tmp_path / "seq", *args, fragments=fragments)
 
 
 def test_psf_banks_take_a_named_sensor_preset(cli, tmp_path):

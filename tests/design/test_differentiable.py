@@ -46,7 +46,7 @@ def _small_problem():
     return model, sharp, levels, target, logits, sub
 
 
-def _check(loss, logits, eps, rel, floor):
+def assert_gradients_agree(loss, logits, eps, rel, floor):
     x = logits.clone().requires_grad_(True)
     loss(x).backward()
     grad = x.grad.numpy()
@@ -72,7 +72,7 @@ def test_gradients_of_the_image_formation_agree_with_finite_differences():
         frame = diff.compose(diff.wall_event_frames(mask, model, sharp, config), levels)
         return (frame * readout).sum()
 
-    _check(loss, logits, eps=1e-6, rel=1e-6, floor=1e-3)
+    assert_gradients_agree(loss, logits, eps=1e-6, rel=1e-6, floor=1e-3)
 
 
 def test_gradients_through_the_network_to_the_depth_loss_agree_with_finite_differences(monkeypatch):
@@ -93,7 +93,7 @@ def test_gradients_through_the_network_to_the_depth_loss_agree_with_finite_diffe
         walls = diff.wall_event_frames(mask, model, sharp, config)
         return diff.masked_l1(net(diff.compose(walls, levels)).double(), target)
 
-    _check(loss, logits, eps=1e-6, rel=1e-4, floor=1e-4)
+    assert_gradients_agree(loss, logits, eps=1e-6, rel=1e-4, floor=1e-4)
 
 
 def test_expected_counts_of_a_log_step_are_its_contrast_over_the_threshold():
