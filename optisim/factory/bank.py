@@ -162,7 +162,7 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     """The (C, H, W) event frame of one bank entry (a pure function of recipe and entry)."""
     from ..apertures import load_aperture
     from ..render.frame import scene_renderer
-    from ..render.layered import binned, widened
+    from ..render.layered import binned, sharp_render, widened
     from ..render.sequence import SequenceRenderer
 
     cfg = recipe.bank
@@ -185,7 +185,7 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
     # (benchmarks/wall_paths.py), which a network reads as depth.
     k = render.supersample if convolve else 1
     if convolve:
-        render = dataclasses.replace(render, spp=max(1, round(cfg.sharp_spp / k**2)), integrator="ptracer")
+        render = sharp_render(render, cfg.sharp_spp, k)
         mask = None
     else:
         mask = aperture.raster(render.mask_resolution)

@@ -175,6 +175,12 @@ def widened(camera: CameraConfig, margin: int, supersample: int = 1) -> CameraCo
     return dataclasses.replace(camera, sensor=sensor)
 
 
+def sharp_render(render: RenderConfig, sharp_spp: int, k: int) -> RenderConfig:
+    """The settings of a sharp (pinhole) image on k x k sub-pixels: light-traced, with
+    ``sharp_spp`` light paths per sensor pixel whatever the supersampling."""
+    return dataclasses.replace(render, integrator="ptracer", spp=max(1, round(sharp_spp / k**2)))
+
+
 def binned(image: np.ndarray, k: int) -> np.ndarray:
     """Mean over k x k blocks (fine pixels back to sensor pixels)."""
     if k == 1:
@@ -273,8 +279,7 @@ class LayeredRenderer:
         self.width = layer_width(camera, render.layer_step)
         k = self.supersample = render.supersample
         self.fine = widened(camera, self.margin, k)
-        # light paths per sensor pixel, whatever the supersampling
-        sharp = dataclasses.replace(render, integrator="ptracer", spp=max(1, round(render.sharp_spp / k**2)))
+        sharp = sharp_render(render, render.sharp_spp, k)
         texture = dot_texture(projector) if texture is None else texture
         self.sharp = FrameRenderer(shapes, self.fine, None, projector, sharp, camera_pose, projector_pose,
                                    texture=texture)
