@@ -189,7 +189,7 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
         mask = None
     else:
         mask = aperture.raster(render.mask_resolution)
-    albedo = float(rng.uniform(*cfg.albedo))
+    albedo = wall_albedo(cfg.albedo, rng)
     renderer = scene_renderer(wall_scene(depth, albedo), widened(camera, 0, k), mask, recipe.projector, render,
                               recipe.rig, trajectory, start)
     sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
@@ -198,6 +198,11 @@ def render_entry(recipe: Recipe, entry: BankEntry) -> np.ndarray:
         psf = wall_psf(recipe.aperture, aperture.sha256, widened(camera_for(recipe), 0, k), depth, recipe.render.mount)
         frames = ((t, binned(coded_image(image, psf, aperture.open_fraction), k)) for t, image in frames)
     return events_to_frame(frames, recipe, camera.sensor.height, camera.sensor.width, emulator_seed, start)
+
+
+def wall_albedo(albedo: tuple[float, float], rng: np.random.Generator) -> float:
+    """A bank wall's reflectance, log-uniform over the range."""
+    return float(np.exp(rng.uniform(np.log(albedo[0]), np.log(albedo[1]))))
 
 
 def coded_image(sharp: np.ndarray, psf: np.ndarray, open_fraction: float) -> np.ndarray:

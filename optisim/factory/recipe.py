@@ -69,12 +69,14 @@ class BankConfig:
     sharp_spp: int = 4
     """Light paths per pixel of the sharp (pinhole) frames of the convolution renderer
     (fixed Sobol paths, ``render.light_paths``: 4 leave less grain than 16 random ones)."""
-    albedo: tuple[float, float] = (0.2, 0.6)
-    """Range of the wall's near-infrared reflectance; each bank frame draws one (real
-    surfaces differ, and the event count depends on the dots' brightness). The default
-    spans the rock-and-moss textures' range (rock 0.2-0.35, moss 0.4-0.6), which the
-    rendered scenes are covered in: the events of dots on a surface darker than any in
-    training lie outside what the network learnt depth from."""
+    albedo: tuple[float, float] = (0.1, 0.9)
+    """Range of the wall's near-infrared reflectance; each bank frame draws one,
+    log-uniformly (equal brightness ratios equally often: the sensor sees log
+    intensity). Far dots are dimmer (1/Z^2) and fire fewer events, so over a narrow
+    range the dots' brightness predicts depth, and a network trained on it reads a dark
+    surface as far and a bright one as near. The default spans dark paint to white paper
+    (9x), wider than the rock-and-moss textures (0.2-0.6) the rendered scenes are
+    covered in, so that brightness tells little of depth and the blur and parallax must."""
     seed: int = 0
     """Seed of the bank's renders and sensor noise (not the dataset's seed, so that
     datasets with other seeds share the bank)."""

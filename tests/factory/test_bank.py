@@ -45,3 +45,15 @@ def test_phases_are_stratified_over_the_servo_period(monkeypatch):
     for phase, (start,) in starts.items():
         offset = (start - recipe.sequence.start) / period
         assert phase / 6 <= offset < (phase + 1) / 6, (phase, offset)
+
+
+def test_wall_albedos_are_log_uniform_over_the_range():
+    """Equal brightness ratios equally often: the median draw is the range's geometric
+    mean, and as many draws fall in each decade-like half of the log range."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    draws = np.array([bank.wall_albedo((0.1, 0.9), rng) for _ in range(4000)])
+    assert draws.min() >= 0.1 and draws.max() <= 0.9
+    assert abs(np.median(draws) - 0.3) < 0.015  # sqrt(0.1 * 0.9); a uniform draw's median is 0.5
+    assert abs(np.mean(draws < 0.3) - 0.5) < 0.03

@@ -66,6 +66,19 @@ def test_the_training_banks_albedos_cover_every_rendered_evaluation_surface():
             assert lo <= a and b <= hi, (name, obj, (lo, hi))
 
 
+def test_the_training_banks_brightness_tells_little_of_depth():
+    """Far dots are dimmer (1/Z^2): over a narrow albedo range brightness predicts depth,
+    and a network trained there reads a dark surface as far and a bright one as near.
+    The bank's albedo ratio must cover the dots' dimming across the central half of the
+    layouts' depths, and reach beyond the textures' own range (0.2-0.6) on both sides."""
+    recipe = load_recipe("planar_wall")
+    lo, hi = recipe.bank.albedo
+    near, far = recipe.layout.depth_min, recipe.layout.depth_max
+    quarter = (far - near) / 4
+    assert hi / lo >= ((far - quarter) / (near + quarter)) ** 2
+    assert lo < 0.2 and hi > 0.6
+
+
 def test_overrides_reach_nested_fields():
     recipe = load_recipe("quick", ["camera.lens.focus_distance=0.75", "bank.phases=2", "events.preset=clean"])
     assert recipe.camera.lens.focus_distance == 0.75 and recipe.bank.phases == 2
