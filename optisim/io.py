@@ -177,6 +177,48 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
+def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
+    """Yield temporary paths to write; rename them all onto ``paths`` on success, or
+    none: files that belong together (an image and its depth) are never left mixed,
+    new with old, nor an old one lost because its partner could not be written."""
+    paths = [Path(p) for p in paths]
+    with contextlib.ExitStack() as stack:
+        tmps = [stack.enter_context(_unlinked(_temporary_sibling(p))) for p in paths]
+        for p in paths:
+            if p.is_dir():
+                raise OptisimError(f"{p}: is a directory, expected a file path")
+            ensure_writable_dir(p.parent)
+        yield tmps
+        with _signals_held():
+            olds: dict[Path, Path] = {}
+            placed: list[Path] = []
+            try:
+                for p in paths:  # set the old files aside first: a failed swap puts them back
+                    if p.exists():
+                        olds[p] = stack.enter_context(_unlinked(_temporary_sibling(p)))
+                        os.replace(p, olds[p])
+                for tmp, p in zip(tmps, paths):
+                    os.replace(tmp, p)
+                    placed.append(p)
+            except BaseException:
+                for p in placed:
+                    p.unlink(missing_ok=True)
+                for p, old in olds.items():
+                    os.replace(old, p)
+                raise
+
+
+@contextlib.contextmanager
+def _unlinked(path: Path) -> Iterator[Path]:
+    """``path``, removed on exit if it is still there."""
+    try:
+        yield path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+@contextlib.contextmanager
 def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     """Yield a hidden temporary folder beside ``path``; it becomes ``path`` when complete.
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import importlib
 import pkgutil
 import signal
@@ -17,6 +18,10 @@ import sys
 
 from .. import __version__
 from ..errors import OptisimError
+
+#: Failures of the machine, not of optisim: a full disk, a read-only or vanished
+#: mount. One line names the file; a traceback would say nothing more to the user.
+MACHINE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.ESTALE}
 
 
 class Parser(argparse.ArgumentParser):
@@ -91,6 +96,12 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except MemoryError:
         print("optisim: error: out of memory; ask for less (see the Limits table in README.md)", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in MACHINE_ERRORS:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"optisim: error: {where}{err.strerror}; partial output removed", file=sys.stderr)
         return 2
 
 

@@ -321,7 +321,7 @@ def run_psf_bank(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from ..io import check_output_file, write_exr
+    from ..io import atomic_paths, check_output_file, write_exr
     from ..render.frame import scene_renderer
 
     depth_path = args.out.with_name(args.out.stem + "_depth.exr")
@@ -332,14 +332,10 @@ def run_render(args: argparse.Namespace) -> int:
     renderer = scene_renderer(scene, camera, aperture.raster(render.mask_resolution), projector, render, rig)
     image = renderer.render()
     depth = renderer.depth()
-    # both files or neither: the depth first, removed again if the intensity cannot be written
-    write_exr(depth_path, depth, header={"units": "metres, z-depth, 0 = no return"})
-    try:
-        write_exr(args.out, image, header={"aperture": aperture.name,
+    with atomic_paths(args.out, depth_path) as (image_tmp, depth_tmp):  # both files or neither
+        write_exr(image_tmp, image, header={"aperture": aperture.name,
                                             "focus_distance_m": str(camera.lens.focus_distance)})
-    except BaseException:
-        depth_path.unlink(missing_ok=True)
-        raise
+        write_exr(depth_tmp, depth, header={"units": "metres, z-depth, 0 = no return"})
     print(f"wrote {args.out} and {depth_path} ({camera.sensor.width}x{camera.sensor.height}, {renderer.variant})")
     return 0
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from optisim.errors import OptisimError
-from optisim.io import MARKER, atomic_dir, check_output_folder
+from optisim.io import MARKER, atomic_dir, atomic_paths, check_output_folder
 
 from refusal import assert_refused, user_folder  # noqa: F401  (fixtures)
 
@@ -91,6 +91,52 @@ def test_a_folder_that_appears_meanwhile_is_not_replaced(tmp_path):
         (out / "theirs.txt").write_text("theirs")
     assert sorted(p.name for p in out.iterdir()) == ["theirs.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_files_written_together_replace_an_old_pair_whole(tmp_path):
+    image, depth = tmp_path / "frame.exr", tmp_path / "frame_depth.exr"
+    image.write_text("old image")
+    depth.write_text("old depth")
+    with atomic_paths(image, depth) as (a, b):
+        a.write_text("new image")
+        b.write_text("new depth")
+    assert (image.read_text(), depth.read_text()) == ("new image", "new depth")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.exr", "frame_depth.exr"]
+
+
+@pytest.mark.parametrize("old_depth", [True, False])
+def test_a_pair_that_cannot_be_written_whole_leaves_the_old_files(tmp_path, old_depth):
+    """The second file failing (disk full, Ctrl-C) after the first was written: the old
+    pair stays as it was, and no new file stands beside an old partner."""
+    image, depth = tmp_path / "frame.exr", tmp_path / "frame_depth.exr"
+    image.write_text("old image")
+    if old_depth:
+        depth.write_text("old depth")
+    with pytest.raises(KeyboardInterrupt), atomic_paths(image, depth) as (a, b):
+        a.write_text("new image")
+        raise KeyboardInterrupt
+    assert image.read_text() == "old image"
+    assert depth.read_text() == "old depth" if old_depth else not depth.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.exr"] + (["frame_depth.exr"] if old_depth else [])
+
+
+def test_a_failed_swap_puts_the_old_pair_back(tmp_path, monkeypatch):
+    """A rename failing midway (the second file's folder turned read-only): the first
+    file, already in place, is taken back and both old files restored."""
+    image, depth = tmp_path / "frame.exr", tmp_path / "frame_depth.exr"
+    image.write_text("old image")
+    depth.write_text("old depth")
+    real = os.replace
+    def replace(src, dst):
+        if Path(dst) == depth and "new" in Path(src).read_text():
+            raise PermissionError("read-only")
+        return real(src, dst)
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(PermissionError), atomic_paths(image, depth) as (a, b):
+        a.write_text("new image")
+        b.write_text("new depth")
+    assert (image.read_text(), depth.read_text()) == ("old image", "old depth")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.exr", "frame_depth.exr"]
 
 
 @pytest.mark.parametrize("args, existing", [

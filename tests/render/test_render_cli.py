@@ -98,6 +98,28 @@ def test_render_writes_intensity_and_depth(cli, tmp_path):
     assert np.allclose(depth[90, 160], 1.25, rtol=1e-5)
 
 
+def test_render_overwrite_that_fails_keeps_the_old_pair(cli, tmp_path, monkeypatch):
+    """--overwrite over an earlier frame, the second file failing to write (disk full):
+    the earlier intensity and depth are both still there, unchanged."""
+    import optisim.io
+
+    out, depth = tmp_path / "wall.exr", tmp_path / "wall_depth.exr"
+    out.write_bytes(b"earlier intensity")
+    depth.write_bytes(b"earlier depth")
+    real, calls = optisim.io.write_exr, []
+    def write_exr(path, image, **kw):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device", str(path))
+        real(path, image, **kw)
+    monkeypatch.setattr(optisim.io, "write_exr", write_exr)
+    result = cli("render", "wall", "--spp", "1", "--overwrite", "--out", out)
+    assert_one_line_error(result, "No space left on device")
+    assert len(calls) == 2
+    assert (out.read_bytes(), depth.read_bytes()) == (b"earlier intensity", b"earlier depth")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wall.exr", "wall_depth.exr"]
+
+
 def test_render_refuses_a_non_exr_name(cli, tmp_path):
     assert_one_line_error(cli("render", "wall", "--out", tmp_path / "wall.png"), ".exr")
     assert list(tmp_path.iterdir()) == []
