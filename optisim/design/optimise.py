@@ -251,7 +251,7 @@ def sharp_walls(recipe, on_frame: Callable[[], None] | None = None, with_times: 
     They do not depend on the mask, which is what lets the optimiser re-blur them at
     every step. ``with_times`` also returns the frame times of each phase.
     """
-    from ..factory.bank import phase_start, wall_scene
+    from ..factory.bank import phase_start, wall_albedo, wall_scene
     from ..factory.observe import camera_for, seeds, trajectory_for
     from ..render.frame import scene_renderer
     from ..render.sequence import SequenceRenderer
@@ -267,7 +267,7 @@ def sharp_walls(recipe, on_frame: Callable[[], None] | None = None, with_times: 
         for k, depth in enumerate(cfg.depths):
             render_seed, _, _, rng = seeds(cfg.seed, 0, k + 1, phase)
             render = dataclasses.replace(recipe.render, seed=render_seed, spp=cfg.sharp_spp, integrator="ptracer")
-            renderer = scene_renderer(wall_scene(float(depth), float(rng.uniform(*cfg.albedo))), camera, None,
+            renderer = scene_renderer(wall_scene(float(depth), wall_albedo(cfg.albedo, rng)), camera, None,
                                       recipe.projector, render, recipe.rig, trajectory, start)
             sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
             times = sequence.times() if times is None else times  # one time grid for every depth
