@@ -163,17 +163,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         >>> (d / "x.txt").read_text()
         'hello'
     """
-    path = Path(path)
-    if path.is_dir():
-        raise OptisimError(f"{path}: is a directory, expected a file path")
-    ensure_writable_dir(path.parent)
-    tmp = _temporary_sibling(path)
-    try:
+    with atomic_paths(path) as (tmp,):
         yield tmp
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
 
 
 @contextlib.contextmanager
@@ -189,6 +180,9 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
                 raise OptisimError(f"{p}: is a directory, expected a file path")
             ensure_writable_dir(p.parent)
         yield tmps
+        if len(paths) == 1:  # one rename is atomic by itself
+            os.replace(tmps[0], paths[0])
+            return
         with _signals_held():
             olds: dict[Path, Path] = {}
             placed: list[Path] = []
