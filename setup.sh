@@ -2,7 +2,8 @@
 # One-shot set-up for optisim on Debian 12 (run as root, or with sudo available).
 #
 #   ./setup.sh          system libraries, .venv/, torch (CPU), optisim and its dependencies
-#   ./setup.sh --test   the same, plus what the test suite needs (pytest, Ray, Chromium)
+#   ./setup.sh --test   the same, plus what the test suite needs (pytest, Ray, Chromium,
+#                       PrusaSlicer)
 #
 # Re-running it is quick: each step checks first and does nothing when already done.
 set -euo pipefail
@@ -101,6 +102,11 @@ fi
 if [ "$want_test" -eq 1 ] && ! command -v chromium >/dev/null 2>&1; then
     say "installing chromium (the report test opens the HTML report in a real browser)"
     apt_install chromium
+fi
+
+if [ "$want_test" -eq 1 ] && ! command -v prusa-slicer >/dev/null 2>&1; then
+    say "installing prusa-slicer (the printability test slices the exported STLs)"
+    apt_install prusa-slicer
 fi
 
 .venv/bin/optisim doctor

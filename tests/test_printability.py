@@ -15,6 +15,7 @@ from optisim.apertures import check_printability, load_aperture
 from optisim.apertures.printability import contact_points
 from optisim.errors import OptisimError
 
+from slicer import printed, sliced
 from test_apertures import CELL, reference_grids, write_svg
 
 
@@ -135,3 +136,20 @@ def test_contact_points_of_a_checkerboard(tmp_path):
                            '<rect x="0" y="0" width="1" height="1"/></g>')
     assert [tuple(np.round(p, 9)) for p in contact_points(board.open_region)] == [(0.0, 0.0)]
     assert contact_points(load_aperture("zhou2").open_region) == []
+
+
+@pytest.mark.parametrize("name, force", [("pinhole", False), ("zhou2", False), ("w", False),
+                                         ("zhou1", True), ("levin", True)])
+def test_exported_masks_slice_in_a_standard_slicer(tmp_path, name, force):
+    """The STL a user prints, through PrusaSlicer: every layer of the 0.3 mm disc is
+    printed, the filament it lays down is the mesh's volume (no feature dropped as too
+    thin or lost to a broken mesh), and the print spans the 9 mm disc."""
+    from optisim.apertures import export_stl
+
+    stl = tmp_path / f"{name}.stl"
+    mesh = export_stl(load_aperture(name), stl, diameter_mm=9.0, thickness_mm=0.3, force=force)
+    layers, volume, width, height = printed(sliced(stl, tmp_path))
+    assert layers == 3
+    assert volume == pytest.approx(mesh.volume, rel=0.12)
+    # the outer perimeter's centre line lies half an extrusion width (0.45 mm) inside the rim
+    assert 9.0 - 0.45 - 0.1 <= width <= 9.0 and 9.0 - 0.45 - 0.1 <= height <= 9.0

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from conftest import assert_one_line_error
+from slicer import printed, sliced
 from optisim.apertures import check_printability, load_aperture
 from optisim.design import optimise
 
@@ -72,6 +73,8 @@ def test_design_aperture_writes_a_printable_mask_and_its_pictures(cli, tmp_path)
 
     mesh = trimesh.load(out / "mask.stl")
     assert mesh.is_watertight and mesh.volume > 0
+    layers, volume, _, _ = printed(sliced(out / "mask.stl", tmp_path))  # what a printer is sent
+    assert layers == 3 and volume == pytest.approx(mesh.volume, rel=0.12)
 
 
 def test_bad_design_input_is_one_line(cli, tmp_path):
