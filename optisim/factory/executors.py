@@ -32,9 +32,22 @@ def _init_worker() -> None:
     # one core per process: parallelism comes from processes; a single-threaded renderer
     # is also what makes a render a pure function of its seed (see render.variant)
     os.environ["OPTISIM_THREADS"] = "1"
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"  # for the libraries loaded later (scipy's own OpenBLAS)
     import torch
 
     torch.set_num_threads(1)
+    single_threaded_blas().__enter__()  # for those loaded already, for the worker's life
+
+
+def single_threaded_blas():
+    """One BLAS / OpenMP thread while the context lasts: a threaded matrix product sums
+    in an order that depends on its thread count, and the last bits of a PSF then move
+    events across their threshold (a bank built on Ray, whose workers run one thread,
+    differed by up to 2 events per pixel from one built here with two)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1)
 
 
 def _describe(err: BaseException) -> str:
@@ -134,7 +147,8 @@ class LocalExecutor:
         for i, args in enumerate(tasks):
             for attempt in range(self.retries + 1):
                 try:
-                    results[i] = fn(*args)
+                    with single_threaded_blas():  # as in a worker process
+                        results[i] = fn(*args)
                     break
                 except OptisimError:
                     raise

@@ -252,6 +252,23 @@ def test_pool_reports_a_crashing_task_after_the_others_finish():
     assert sorted(done) == [0, 2]
 
 
+def _blas_threads(_):
+    from threadpoolctl import threadpool_info
+
+    return sorted({pool["num_threads"] for pool in threadpool_info() if pool["user_api"] in ("blas", "openmp")})
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_tasks_run_with_one_blas_thread_in_every_executor(workers):
+    """A threaded matrix product sums in an order set by its thread count, which moves a
+    PSF's last bits and events across their threshold: every executor runs its tasks on
+    one BLAS thread (Ray's workers do by OMP_NUM_THREADS), here or in a pool."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=2), LocalExecutor(workers) as executor:
+        assert executor.run(_blas_threads, [(0,), (1,)]) == [[1], [1]]
+
+
 def _maybe_crash(x):
     if x == 1:
         raise RuntimeError("worker crash")
