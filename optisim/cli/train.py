@@ -92,6 +92,9 @@ def run_eval(args: argparse.Namespace) -> int:
     for r in rows:
         print(f"{r[key]:>20.2f}   {100 * r['l1_m']:7.2f}   {r['relative_error_pct']:9.2f}   "
               f"{100 * r['baseline_l1_m']:16.2f}")
+    bands = [f"{r['edge_distance_lo_px']}{'-' + str(r['edge_distance_hi_px']) if r['edge_distance_hi_px'] else '+'} px "
+             f"{100 * r['l1_m']:.1f} cm ({100 * r['share']:.0f} %)" for r in m["by_edge_distance"] if r["pixels"]]
+    print("by distance to a depth edge: " + ", ".join(bands))
     print(f"overall: L1 {100 * m['l1_m']:.2f} cm ({m['l1_pct_of_range']:.2f} % of the {m['depth_range_m']:g} m range), "
           f"{m['relative_error_pct']:.2f} % of depth, RMSE {100 * m['rmse_m']:.2f} cm, "
           f"abs-rel {m['abs_rel']:.4f}, delta<1.25 {m['delta_1_25']:.3f}; "

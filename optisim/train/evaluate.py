@@ -2,7 +2,7 @@
 
 :func:`evaluate` runs the network on whole frames and reports, over valid pixels, the
 metrics of :mod:`optisim.train.metrics` overall, per 0.25 m bin of ground-truth depth,
-and per benchmark object distance when the samples have one (over all valid pixels of
+per band of distance to the nearest depth edge, and per benchmark object distance when the samples have one (over all valid pixels of
 those samples: in the box benchmark, the box before a blank background), each beside the
 L1 of the mean-depth baseline (predicting the training set's mean valid depth everywhere).
 """
@@ -23,7 +23,8 @@ from ..io import ensure_writable_dir, write_json
 from ..progress import progress as progress_bar
 from .checkpoint import load_trained_model
 from .loop import resolve_device
-from .metrics import BIN_WIDTH, ErrorSums, add_into, bin_table, binned_sums, valid_pixels
+from .metrics import (BIN_WIDTH, ErrorSums, add_into, bin_table, binned_sums, edge_band_sums, edge_table,
+                      valid_pixels)
 from .plots import plot_error_vs_distance, plot_samples
 
 METRICS_FORMAT = "optisim-metrics/1"
@@ -59,7 +60,8 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         (100 sum |error| / sum depth), ``l1_pct_of_range`` (the paper's % error: L1 over
         ``depth_range_m``, the farthest benchmark object or depth bin),
         ``rmse_m``, ``abs_rel``, ``delta_1_25``, ``pixels``, ``baseline_l1_m``, lists
-        ``by_depth`` and ``by_object_distance`` of the same per bin or distance, and
+        ``by_depth``, ``by_edge_distance`` (with each band's ``share`` of the pixels) and
+        ``by_object_distance`` of the same per bin, band or distance, and
         ``by_sample_l1_m``, each sample's mean error in dataset order (None for a sample
         without a valid pixel), for paired comparisons of runs.
     """
@@ -74,6 +76,7 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
     inside, outside = ErrorSums(), ErrorSums()
 
     by_bin: dict[int, ErrorSums] = {}
+    by_edge: dict[int, ErrorSums] = {}
     base_bin: dict[int, ErrorSums] = {}
     by_object: dict[float, ErrorSums] = {}
     base_object: dict[float, ErrorSums] = {}
@@ -90,6 +93,8 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
                 by_sample.append(float(np.abs(p - g).mean()) if g.size else None)
                 for k, sums in binned_sums(p, g).items():
                     add_into(by_bin, k, sums)
+                for k, sums in edge_band_sums(pred[j], depth[j], valid[j]).items():
+                    add_into(by_edge, k, sums)
                 if span is not None:
                     within = (g >= span[0]) & (g <= span[1])
                     inside, outside = inside + ErrorSums.of(p[within], g[within]), outside + ErrorSums.of(p[~within], g[~within])
@@ -133,6 +138,8 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         "outside_trained_range": outside.summary() if outside.pixels else None,
         "bin_width_m": BIN_WIDTH,
         "by_depth": rows,
+        # distance to the nearest depth edge (metrics.EDGE_BANDS_PX): where the error lies
+        "by_edge_distance": edge_table(by_edge),
         "by_object_distance": [
             {"object_distance_m": d, "samples": object_samples[d], **by_object[d].summary(),
              "baseline_l1_m": base_object[d].summary()["l1_m"]}

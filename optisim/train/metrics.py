@@ -34,6 +34,15 @@ import numpy as np
 #: Width of the ground-truth depth bins, metres.
 BIN_WIDTH = 0.25
 
+#: Lower ends of the bands of distance to the nearest depth edge, pixels; the last band
+#: is open. Depth between a projector's dots is unobserved, so near an edge which side a
+#: pixel lies on is uncertain by about a dot spacing: a scene's error depends on how many
+#: of its pixels lie near edges as much as on how well each is read.
+EDGE_BANDS_PX = (0, 2, 4, 8, 16, 32)
+
+#: A depth edge: neighbours whose depths differ by more than this fraction of the nearer.
+EDGE_JUMP = 0.1
+
 
 @dataclasses.dataclass(frozen=True)
 class ErrorSums:
@@ -102,6 +111,46 @@ def binned_sums(pred: np.ndarray, gt: np.ndarray, bin_width: float = BIN_WIDTH) 
     p, g = np.asarray(pred, np.float64).ravel(), np.asarray(gt, np.float64).ravel()
     bins = np.floor(g / bin_width).astype(np.int64)
     return {int(k): ErrorSums.of(p[bins == k], g[bins == k]) for k in np.unique(bins)}
+
+
+def depth_edges(gt: np.ndarray, valid: np.ndarray, jump: float = EDGE_JUMP) -> np.ndarray:
+    """(H, W) bool: the pixels on either side of a depth edge, between 4-neighbours whose
+    depths differ by more than ``jump`` of the nearer one, or where a return meets no
+    return (a silhouette before a blank background)."""
+    g = np.where(np.asarray(valid, bool) & (np.asarray(gt) > 0), np.asarray(gt, np.float64), 0.0)
+    edges = np.zeros(g.shape, bool)
+    for axis in (0, 1):
+        a, b = np.moveaxis(g, axis, 0)[:-1], np.moveaxis(g, axis, 0)[1:]
+        lit_a, lit_b = a > 0, b > 0
+        step = (lit_a != lit_b) | (lit_a & lit_b & (np.abs(a - b) > jump * np.minimum(a, b)))
+        view = np.moveaxis(edges, axis, 0)
+        view[:-1] |= step
+        view[1:] |= step
+    return edges
+
+
+def edge_band_sums(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict[int, ErrorSums]:
+    """:class:`ErrorSums` per band of :data:`EDGE_BANDS_PX` (by index) of one (H, W) frame:
+    each valid pixel by its Euclidean distance to the nearest depth edge pixel (an edge
+    pixel is at 0; a frame without an edge puts all its pixels in the last band)."""
+    from scipy.ndimage import distance_transform_edt
+
+    edges = depth_edges(gt, valid)
+    distance = distance_transform_edt(~edges) if edges.any() else np.full(edges.shape, np.inf)
+    mask = np.asarray(valid, bool) & (np.asarray(gt) > 0)
+    band = np.searchsorted(np.asarray(EDGE_BANDS_PX, np.float64), distance[mask], side="right") - 1
+    p, g = np.asarray(pred)[mask], np.asarray(gt)[mask]
+    return {int(k): ErrorSums.of(p[band == k], g[band == k]) for k in np.unique(band)}
+
+
+def edge_table(sums: dict[int, ErrorSums]) -> list[dict[str, Any]]:
+    """Rows ``{"edge_distance_lo_px", "edge_distance_hi_px" (None: open), "share", **metrics}``
+    of every band, nearest the edges first; ``share`` is the band's fraction of the pixels."""
+    total = sum(s.pixels for s in sums.values()) or 1
+    highs = (*EDGE_BANDS_PX[1:], None)
+    return [{"edge_distance_lo_px": lo, "edge_distance_hi_px": hi,
+             "share": sums.get(k, ErrorSums()).pixels / total, **sums.get(k, ErrorSums()).summary()}
+            for k, (lo, hi) in enumerate(zip(EDGE_BANDS_PX, highs))]
 
 
 def add_into(table: dict[Any, ErrorSums], key: Any, sums: ErrorSums) -> None:

@@ -69,6 +69,10 @@ def test_metrics_match_a_direct_computation(run_and_data, tmp_path):
     # depth bins partition the pixels; each box distance lands in its own 0.25 m bin
     assert sum(r["pixels"] for r in m["by_depth"]) == g.size
     assert [r["depth_lo_m"] for r in m["by_depth"]] == [0.75, 1.25, 2.0]
+    # so do the bands of distance to a depth edge, and their errors add up to the whole
+    assert sum(r["pixels"] for r in m["by_edge_distance"]) == g.size
+    assert sum(r["pixels"] * (r["l1_m"] or 0) for r in m["by_edge_distance"]) == pytest.approx(
+        np.abs(p - g).sum(), rel=1e-5)
     # what was returned is what was written
     assert json.loads((tmp_path / "eval" / "metrics.json").read_text()) == json.loads(json.dumps(m))
     for name in ("error_vs_distance.png", "samples.png"):
@@ -91,6 +95,7 @@ def test_eval_verb_prints_the_table(run_and_data, tmp_path, cli):
     lines = result.out.splitlines()
     assert lines[0].startswith("object distance")
     assert [float(line.split()[0]) for line in lines[1:4]] == DISTANCES
+    assert lines[-2].startswith("by distance to a depth edge: 0-2 px")
     assert lines[-1].startswith("overall: L1")
     assert (tmp_path / "e" / "metrics.json").is_file()
     assert_one_line_error(cli("eval", run, "--data", tmp_path / "none", "--out", tmp_path / "e2"),

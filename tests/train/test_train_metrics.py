@@ -65,3 +65,33 @@ def test_no_pixels_gives_no_numbers():
     m = depth_errors(PRED, GT, np.zeros_like(VALID))
     assert m["pixels"] == 0 and m["l1_m"] is None and m["rmse_m"] is None
     assert binned_errors(PRED, GT, np.zeros_like(VALID)) == []
+
+
+def test_depth_edges_are_jumps_and_silhouettes_not_slopes():
+    from optisim.train.metrics import depth_edges
+
+    step = np.ones((6, 10))
+    step[:, 5:] = 2.0  # a jump of 100 % between columns 4 and 5
+    assert np.array_equal(np.flatnonzero(depth_edges(step, np.ones_like(step)).any(0)), [4, 5])
+    slope = np.tile(1.0 + 0.05 * np.arange(10), (6, 1))  # 5 % per pixel: a slanted plane
+    assert not depth_edges(slope, np.ones_like(slope)).any()
+    silhouette = np.ones((6, 10))
+    silhouette[:, 7:] = 0.0  # no return beyond column 6
+    assert np.array_equal(np.flatnonzero(depth_edges(silhouette, silhouette > 0).any(0)), [6, 7])
+
+
+def test_edge_bands_hold_the_error_where_it_is_made():
+    """An error made only on the two columns at a depth step lands in the first band,
+    and the bands partition the valid pixels by their distance to the step."""
+    from optisim.train.metrics import EDGE_BANDS_PX, edge_band_sums, edge_table
+
+    gt = np.ones((8, 80))
+    gt[:, 40:] = 2.0
+    pred = gt.copy()
+    pred[:, 38:42] += 0.5  # the step's pixels (columns 39, 40) and those 1 px from them
+    table = edge_table(edge_band_sums(pred, gt, np.ones_like(gt)))
+    assert [r["edge_distance_lo_px"] for r in table] == list(EDGE_BANDS_PX)
+    assert table[0]["l1_m"] == pytest.approx(0.5) and all(r["l1_m"] == 0 for r in table[1:])
+    # distance 0-1 px: 4 columns, 2-3: 4, 4-7: 8, 8-15: 16, 16-31: 32, 32 and more: 8 a side
+    assert [r["pixels"] for r in table] == [8 * n for n in (4, 4, 8, 16, 32, 16)]
+    assert sum(r["share"] for r in table) == pytest.approx(1.0)
