@@ -33,7 +33,8 @@ def plot_loss_curve(rows: Sequence[dict[str, Any]], path: Path) -> None:
 
 
 def plot_error_vs_distance(metrics: dict[str, Any], path: Path) -> None:
-    """L1 (cm) and % error against object distance, the paper's Fig. 5 style.
+    """L1 (cm) and % error against object distance, the paper's Fig. 5 style, and L1 by
+    distance to the nearest depth edge (each band's share of the pixels on its bar).
 
     Uses the per-object-distance rows when the samples have one, else the ground-truth
     depth bins (plotted at their centres). The dashed line is the mean-depth baseline.
@@ -46,15 +47,22 @@ def plot_error_vs_distance(metrics: dict[str, Any], path: Path) -> None:
         rows = metrics["by_depth"]
         x = [(r["depth_lo_m"] + r["depth_hi_m"]) / 2 for r in rows]
         xlabel = f"ground-truth depth, {metrics['bin_width_m']:g} m bins (m)"
-    fig = Figure(figsize=(10, 4))
-    ax_l1, ax_pct = fig.subplots(1, 2)
+    fig = Figure(figsize=(15, 4))
+    ax_l1, ax_pct, ax_edge = fig.subplots(1, 3)
     ax_l1.plot(x, [100 * r["l1_m"] for r in rows], "o-", label="network")
     ax_l1.plot(x, [100 * r["baseline_l1_m"] for r in rows], "--", color="grey", label="mean-depth baseline")
     ax_l1.set(xlabel=xlabel, ylabel="$l_1$ error (cm)")
     ax_l1.legend()
     ax_pct.plot(x, [r["relative_error_pct"] for r in rows], "o-", color="C1")
     ax_pct.set(xlabel=xlabel, ylabel="error (% of depth)")
-    for ax in (ax_l1, ax_pct):
+    bands = [r for r in metrics.get("by_edge_distance", []) if r["pixels"]]
+    labels = [f"{r['edge_distance_lo_px']}-{r['edge_distance_hi_px']}" if r["edge_distance_hi_px"]
+              else f"{r['edge_distance_lo_px']}+" for r in bands]
+    bars = ax_edge.bar(labels, [100 * r["l1_m"] for r in bands], color="C2")
+    ax_edge.bar_label(bars, [f"{100 * r['share']:.0f} %" for r in bands], fontsize=8)  # share of the pixels
+    ax_edge.set(xlabel="distance to the nearest depth edge (px)", ylabel="$l_1$ error (cm)",
+                title="share of the pixels on each bar")
+    for ax in (ax_l1, ax_pct, ax_edge):
         ax.grid(True, alpha=0.3)
         ax.set_ylim(bottom=0)
     where = ", ".join(f"{k} {metrics[k]}" for k in ("aperture", "focus_distance") if metrics.get(k) is not None)

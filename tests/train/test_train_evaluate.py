@@ -126,3 +126,18 @@ def test_errors_inside_and_outside_the_trained_range_are_apart(run_and_data, tmp
     assert m["outside_trained_range"]["pixels"] == (~inside).sum()
     assert m["inside_trained_range"]["l1_m"] == pytest.approx(np.abs(p - g)[inside].mean(), rel=1e-5)
     assert m["outside_trained_range"]["l1_m"] == pytest.approx(np.abs(p - g)[~inside].mean(), rel=1e-5)
+
+
+def test_the_error_figure_shows_the_error_by_edge_distance(run_and_data, tmp_path, monkeypatch):
+    """The third panel's bars are the bands' L1 in cm, labelled with their pixel shares."""
+    from optisim.train import plots
+
+    run, bench = run_and_data
+    m = evaluate(run, bench, None, progress=False)
+    drawn = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, path: drawn.update(fig=fig))
+    plots.plot_error_vs_distance(m, tmp_path / "e.png")
+    edge_panel = drawn["fig"].axes[2]
+    bands = [r for r in m["by_edge_distance"] if r["pixels"]]
+    assert [b.get_height() for b in edge_panel.patches] == pytest.approx([100 * r["l1_m"] for r in bands])
+    assert [t.get_text() for t in edge_panel.texts] == [f"{100 * r['share']:.0f} %" for r in bands]
