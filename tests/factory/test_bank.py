@@ -57,3 +57,19 @@ def test_wall_albedos_are_log_uniform_over_the_range():
     assert draws.min() >= 0.1 and draws.max() <= 0.9
     assert abs(np.median(draws) - 0.3) < 0.015  # sqrt(0.1 * 0.9); a uniform draw's median is 0.5
     assert abs(np.mean(draws < 0.3) - 0.5) < 0.03
+
+
+def test_the_banks_psfs_do_not_depend_on_the_machines_blas_threads():
+    """A threaded matrix product sums in an order set by its thread count; the bank's PSF
+    stack (which composition blurs coverage with) is computed on one thread, as the
+    tasks' are, so a bank is the same on a 2-core and a 64-core machine."""
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    recipe = load_recipe("quick", ["bank.depth_count=3"])
+    stacks = []
+    for threads in (2, 1):
+        bank.wall_psf.cache_clear()
+        with threadpool_limits(limits=threads):
+            stacks.append(bank.depth_psfs(recipe))
+    assert np.array_equal(*stacks)
