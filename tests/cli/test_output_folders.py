@@ -120,11 +120,14 @@ def test_a_pair_that_cannot_be_written_whole_leaves_the_old_files(tmp_path, old_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.exr"] + (["frame_depth.exr"] if old_depth else [])
 
 
-def test_a_failed_swap_puts_the_old_pair_back(tmp_path, monkeypatch):
+@pytest.mark.parametrize("old_image", [True, False])
+def test_a_failed_swap_puts_the_old_pair_back(tmp_path, monkeypatch, old_image):
     """A rename failing midway (the second file's folder turned read-only): the first
-    file, already in place, is taken back and both old files restored."""
+    file, already in place, is taken back (and removed where it had no old one to give
+    way to), and the old files restored."""
     image, depth = tmp_path / "frame.exr", tmp_path / "frame_depth.exr"
-    image.write_text("old image")
+    if old_image:
+        image.write_text("old image")
     depth.write_text("old depth")
     real = os.replace
     def replace(src, dst):
@@ -135,8 +138,9 @@ def test_a_failed_swap_puts_the_old_pair_back(tmp_path, monkeypatch):
     with pytest.raises(PermissionError), atomic_paths(image, depth) as (a, b):
         a.write_text("new image")
         b.write_text("new depth")
-    assert (image.read_text(), depth.read_text()) == ("old image", "old depth")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.exr", "frame_depth.exr"]
+    assert depth.read_text() == "old depth"
+    assert image.read_text() == "old image" if old_image else not image.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["frame.exr"] if old_image else []) + ["frame_depth.exr"]
 
 
 @pytest.mark.parametrize("args, existing", [
