@@ -16,6 +16,7 @@ moment leaves only valid shards, and ``--resume`` picks up the rest.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -142,9 +143,16 @@ def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]
     return done
 
 
+#: The name ``io.atomic_path`` gives a shard while it is written (pid, 8 hex digits).
+_SHARD_TEMPORARY = re.compile(r"\.shard-\d{5}\.h5\.tmp-\d+-[0-9a-f]{8}")
+
+
 def _remove_stale_temporaries(out: Path) -> None:
-    for stale in out.glob(".shard-*.tmp-*"):
-        stale.unlink(missing_ok=True)
+    """Shards a killed build left half-written, by their exact temporary names only: a
+    hidden file of the user's in the folder is never one of them."""
+    for stale in out.iterdir():
+        if _SHARD_TEMPORARY.fullmatch(stale.name) and stale.is_file():
+            stale.unlink(missing_ok=True)
 
 
 def build_dataset(recipe: Recipe, out_dir: str | Path, executor, *, resume: bool = False,
