@@ -141,6 +141,26 @@ def run_name(seed: int) -> str:
     return "run" if seed == 0 else f"run_seed{seed}"
 
 
+def remove_partial_run(run_dir: Path) -> None:
+    """Remove the training run an interrupted benchmark left in its work folder, so the
+    seed trains afresh; anything else found there is refused, never removed."""
+    from ..train.checkpoint import RUN, RUN_FORMAT
+
+    if not run_dir.exists():
+        return
+    if run_dir.is_dir() and not run_dir.is_symlink() and not any(run_dir.iterdir()):
+        run_dir.rmdir()  # stopped before its record was written
+        return
+    record = run_dir / RUN
+    try:
+        ours = run_dir.is_dir() and not run_dir.is_symlink() and read_json(record).get("format") == RUN_FORMAT
+    except (OptisimError, AttributeError):
+        ours = False
+    if not ours:
+        raise OptisimError(f"{run_dir}: is not a training run this benchmark wrote; move it away and run again")
+    shutil.rmtree(run_dir)
+
+
 def learned_error(settings: BenchSettings, aperture_source: str, focus: float, work: Path, executor=None,
                   progress: bool = False) -> dict:
     """Train on composed planar-wall data of this configuration, once per training seed;
@@ -170,8 +190,7 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
         run_dir = work / run_name(seed)
-        if run_dir.exists():
-            shutil.rmtree(run_dir)  # a partial run from an interrupted benchmark
+        remove_partial_run(run_dir)
         run = train_model(config, work / "train", run_dir, progress=progress)
         # figures for the first seed only: the report shows one
         metrics = evaluate(run, work / "benchmark", work / ("eval" if seed == 0 else f"eval_seed{seed}"),

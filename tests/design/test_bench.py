@@ -131,3 +131,28 @@ def test_bad_bench_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("bench", "apertures", "--focus", "near", "--out", tmp_path / "r"), "--focus")
     assert_one_line_error(cli("bench", "apertures", "--seeds", "0", "--out", tmp_path / "r"), "--seeds")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_partial_seed_run_is_removed_and_nothing_else(tmp_path):
+    """An interrupted benchmark's training run (its run record, or an empty folder) is
+    removed before the seed trains again; a folder of anything else is refused intact."""
+    from optisim.design.run import remove_partial_run
+    from optisim.errors import OptisimError
+    from optisim.train.checkpoint import RUN, RUN_FORMAT
+
+    partial = tmp_path / "run"
+    partial.mkdir()
+    (partial / RUN).write_text(json.dumps({"format": RUN_FORMAT}))
+    (partial / "checkpoint.safetensors").write_bytes(b"weights")
+    remove_partial_run(partial)
+    assert not partial.exists()
+    (tmp_path / "empty").mkdir()
+    remove_partial_run(tmp_path / "empty")
+    assert not (tmp_path / "empty").exists()
+    theirs = tmp_path / "run_seed1"
+    theirs.mkdir()
+    (theirs / "notes.txt").write_text("the user's")
+    (theirs / RUN).write_text("not json")
+    with pytest.raises(OptisimError, match="not a training run"):
+        remove_partial_run(theirs)
+    assert (theirs / "notes.txt").read_text() == "the user's"
