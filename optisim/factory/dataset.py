@@ -84,9 +84,8 @@ class AugmentConfig:
     ``[1.0, 1.0]`` turns it off."""
     poisson: bool = False
     """Resample each (scaled) count as a Poisson variate: the shot noise of event
-    generation. Only for frames of whole counts: frames averaged or resampled to
-    fractional counts (as composed samples are) would become integers in training
-    but not in use."""
+    generation. Composed and rendered frames are whole counts already, and their shot
+    noise is the emulator's: resampling would add it a second time."""
     background_rate: float = 0.001
     """Mean number of noise events added per pixel (Poisson): leak and shot-noise
     events that fire with no dot edge. 0 turns it off."""
