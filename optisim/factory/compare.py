@@ -6,7 +6,8 @@ statistics are those a network could tell two simulators apart by:
 - events per lit pixel (pixels with at least one event), overall and per depth bin;
 - per-dot event counts: the events of each connected group of lit pixels (a dot's
   blurred image, or several dots where their blurs touch; single noise events are not
-  dots);
+  dots), overall and per depth bin of the dot's centre (far dots blur into bigger
+  groups, so sets of different depth mixtures compare per bin, not overall);
 - the fraction of valid-depth pixels with no events (shadows, dark texture, slow motion);
 - whether counts are whole numbers, and the pixel variance of the counts where lit;
 - power spectra of the frames along x and y (resampling removes power near Nyquist);
@@ -115,25 +116,30 @@ def statistics(frames: np.ndarray, depth: np.ndarray, valid: np.ndarray) -> dict
     """Every statistic of one set (see the module docstring)."""
     lit = frames > 0
     good = valid & (depth > 0)
-    per_dot, psfs = [], {k: [np.zeros((PATCH, PATCH)), 0] for k in range(len(DEPTH_BINS) - 1)}
+    per_dot, dot_depth, psfs = [], [], {k: [np.zeros((PATCH, PATCH)), 0] for k in range(len(DEPTH_BINS) - 1)}
     for f, z, v in zip(frames, depth, good):
         counts, centres = dots(f)
         per_dot.append(counts)
+        r, c = np.rint(centres).astype(int).T if len(centres) else (np.zeros(0, int), np.zeros(0, int))
+        dot_depth.append(np.where(v[r, c], z[r, c], np.nan))
         for k in psfs:
             total, used = implied_psf(f, z, v, centres, DEPTH_BINS[k], DEPTH_BINS[k + 1])
             psfs[k][0] += total
             psfs[k][1] += used
-    per_dot = np.concatenate(per_dot)
+    per_dot, dot_depth = np.concatenate(per_dot), np.concatenate(dot_depth)
     along_x, along_y = spectra(frames.astype(np.float64))
     bins = []
     for k in range(len(DEPTH_BINS) - 1):
         lo, hi = DEPTH_BINS[k], DEPTH_BINS[k + 1]
         sel = good & (depth >= lo) & (depth < hi)
         total, used = psfs[k]
+        in_bin = per_dot[(dot_depth >= lo) & (dot_depth < hi)]
         bins.append({
             "depth_lo_m": lo, "depth_hi_m": hi, "valid_pixels": int(sel.sum()),
             "events_per_lit_pixel": float(frames[sel & lit].mean()) if (sel & lit).any() else None,
             "valid_without_events": float((sel & ~lit).sum() / sel.sum()) if sel.any() else None,
+            "events_per_dot_median": float(np.median(in_bin)) if in_bin.size else None,
+            "dots_with_centre_here": int(in_bin.size),
             "dots": used,
             "psf": (total / total.sum()).tolist() if used else None,
         })
@@ -188,7 +194,8 @@ def compare_datasets(a: str | Path, b: str | Path, out: str | Path, limit: int =
         if ba["psf"] is not None and bb["psf"] is not None:
             tv = 0.5 * float(np.abs(np.asarray(ba["psf"]) - np.asarray(bb["psf"])).sum())
         psf_tv.append({"depth_lo_m": ba["depth_lo_m"], "depth_hi_m": ba["depth_hi_m"], "total_variation": tv,
-                       "events_per_lit_pixel_ratio": ratio(ba["events_per_lit_pixel"], bb["events_per_lit_pixel"])})
+                       "events_per_lit_pixel_ratio": ratio(ba["events_per_lit_pixel"], bb["events_per_lit_pixel"]),
+                       "events_per_dot_median_ratio": ratio(ba["events_per_dot_median"], bb["events_per_dot_median"])})
     result = {
         "format": "optisim-compare/1",
         "a": sa, "b": sb,

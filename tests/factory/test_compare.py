@@ -76,6 +76,8 @@ def test_compare_writes_json_and_figure_with_the_ratios(tmp_path, cli):
     assert out["a"]["valid_without_events"] == pytest.approx(1 - 35 * 9 / (H * W))
     row = next(r for r in out["by_depth"] if r["depth_lo_m"] == 1.0)
     assert row["total_variation"] == pytest.approx(0.0, abs=1e-9)  # the same dots, twice the events
+    assert row["events_per_dot_median_ratio"] == pytest.approx(0.5)
+    assert "events per dot by the dot's depth (median, a / b): 1-1.5 m" in result.out
 
 
 def test_sets_of_other_optics_are_refused_in_one_line(tmp_path, cli):
@@ -99,3 +101,20 @@ def test_compare_replaces_only_its_own_output(tmp_path, cli):
     (other / "notes.txt").write_text("mine")
     assert cli("dataset", "compare", a, a, "--out", other, "--overwrite").code != 0
     assert (other / "notes.txt").read_text() == "mine" and not (other / "compare.json").exists()
+
+
+def test_dots_compare_by_the_depth_of_their_centre():
+    """Far dots blur into bigger groups: a set with far dots added has a larger median
+    dot overall, and the same one among the dots at the depth both sets share."""
+    near = dot_frames(4, seed=0)
+    far = 10 * dot_frames(4, seed=1)
+    frames = np.concatenate([near, far])
+    depth = np.concatenate([np.full(near.shape, 1.2), np.full(far.shape, 2.5)])
+    valid = np.ones(frames.shape, bool)
+    alone, mixed = statistics(near, np.full(near.shape, 1.2), valid[:4]), statistics(frames, depth, valid)
+    assert mixed["events_per_dot"]["median"] > 2 * alone["events_per_dot"]["median"]
+    row = lambda s, lo: next(r for r in s["by_depth"] if r["depth_lo_m"] == lo)
+    assert row(mixed, 1.0)["events_per_dot_median"] == row(alone, 1.0)["events_per_dot_median"]
+    assert row(mixed, 1.0)["dots_with_centre_here"] == row(alone, 1.0)["dots_with_centre_here"] == 4 * 35
+    assert row(mixed, 2.0)["dots_with_centre_here"] == 4 * 35 and row(alone, 2.0)["events_per_dot_median"] is None
+    assert row(mixed, 2.0)["events_per_dot_median"] > 5 * row(alone, 1.0)["events_per_dot_median"]
