@@ -232,10 +232,12 @@ class DesignResult:
 
 
 def wall_recipe(settings: DesignSettings, aperture: str = "open"):
-    """The factory's planar-wall recipe at the design's focus and bank depths."""
+    """The factory's planar-wall recipe at the design's focus and bank depths, with the
+    few large shapes the design's figures were measured with."""
     from ..factory.recipe import load_recipe
+    from .run import FEW_LARGE_SHAPES
 
-    return load_recipe("planar_wall", [f'aperture="{aperture}"', f"camera.lens.focus_distance={settings.focus}",
+    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, f'aperture="{aperture}"', f"camera.lens.focus_distance={settings.focus}",
                                        f"bank.depth_min={settings.depth_min}", f"bank.depth_max={settings.depth_max}",
                                        f"bank.depth_count={settings.depth_count}", f"bank.phases={settings.phases}",
                                        f"bank.sharp_spp={settings.sharp_spp}",

@@ -39,7 +39,11 @@ from . import criteria
 #: benchmark's own depths (to 2.8 m) and mostly near, where the blur changes fastest;
 #: planar_wall's layouts (to 3.3 m, uniform in metres) suit its 2000 samples. Measured:
 #: the quick benchmark's L1 43-69 cm with those, 29-45 cm with these (README).
-SMALL_SET_LAYOUTS = ("layout.depth_max=2.8", 'layout.depth_prior="inverse"')
+#: Their shapes are planar_wall's former few large ones (1-6, 0.1-0.9 of the height), with
+#: which the small runs' figures (README) were measured; the many smaller shapes of the
+#: recipe were measured with its 2000 samples only.
+FEW_LARGE_SHAPES = ("layout.shapes_min=1", "layout.shapes_max=6", "layout.size_min=0.1", "layout.size_max=0.9")
+SMALL_SET_LAYOUTS = ("layout.depth_max=2.8", 'layout.depth_prior="inverse"', *FEW_LARGE_SHAPES)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -156,3 +156,22 @@ def test_a_partial_seed_run_is_removed_and_nothing_else(tmp_path):
     with pytest.raises(OptisimError, match="not a training run"):
         remove_partial_run(theirs)
     assert (theirs / "notes.txt").read_text() == "the user's"
+
+
+def test_the_small_runs_train_on_the_layouts_their_figures_were_measured_with():
+    """The quick benchmark, the demo and the design optimiser learn from a hundred-odd
+    samples on the former few large shapes; planar_wall's many smaller shapes were
+    measured with its 2000 samples. Both must stay what the README says."""
+    from optisim.design import optimise
+    from optisim.design.demo import demo_settings
+    from optisim.design.run import BenchSettings
+    from optisim.factory.recipe import LayoutConfig, load_recipe
+
+    def shapes(layout):
+        return layout.shapes_min, layout.shapes_max, layout.size_min, layout.size_max
+
+    few_large = shapes(LayoutConfig(shapes_min=1, shapes_max=6, size_min=0.1, size_max=0.9))
+    for settings in (BenchSettings.quick(), BenchSettings.tiny(), demo_settings(tiny=False)):
+        assert shapes(load_recipe(settings.train_recipe, list(settings.train_sets)).layout) == few_large
+    assert shapes(optimise.wall_recipe(optimise.DesignSettings()).layout) == few_large
+    assert shapes(load_recipe("planar_wall").layout) != few_large
