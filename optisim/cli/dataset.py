@@ -129,9 +129,11 @@ def run_compare(args: argparse.Namespace) -> int:
     tv = [f"{row['depth_lo_m']:g}-{row['depth_hi_m']:g} m {row['total_variation']:.2f}"
           for row in result["by_depth"] if row["total_variation"] is not None]
     print(f"implied PSF total variation: {', '.join(tv) or 'no depth bin with dots in both'}")
-    per_dot = [f"{row['depth_lo_m']:g}-{row['depth_hi_m']:g} m {a['events_per_dot_median']:g} / {b['events_per_dot_median']:g}"
-               for row, a, b in zip(result["by_depth"], result["a"]["by_depth"], result["b"]["by_depth"])
-               if row["events_per_dot_median_ratio"] is not None]
-    print(f"events per dot by the dot's depth (median, a / b): {', '.join(per_dot) or 'no depth bin with dots in both'}")
+    per_dot = [f"{ra['depth_lo_m']:g}-{ra['depth_hi_m']:g} m "
+               f"{ra['events_per_dot_median']:g} / {rb['events_per_dot_median']:g}"
+               for ra, rb in zip(result["a"]["by_depth"], result["b"]["by_depth"])
+               if ra["events_per_dot_median"] is not None and rb["events_per_dot_median"] is not None]
+    print(f"events per dot by the dot's depth (median, a / b): "
+          f"{', '.join(per_dot) or 'no depth bin with dots in both'}")
     print(f"wrote {args.out / 'compare.json'} and {args.out / 'compare.png'}")
     return 0

@@ -237,7 +237,8 @@ def wall_recipe(settings: DesignSettings, aperture: str = "open"):
     from ..factory.recipe import load_recipe
     from .run import FEW_LARGE_SHAPES
 
-    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, f'aperture="{aperture}"', f"camera.lens.focus_distance={settings.focus}",
+    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, f'aperture="{aperture}"',
+                                       f"camera.lens.focus_distance={settings.focus}",
                                        f"bank.depth_min={settings.depth_min}", f"bank.depth_max={settings.depth_max}",
                                        f"bank.depth_count={settings.depth_count}", f"bank.phases={settings.phases}",
                                        f"bank.sharp_spp={settings.sharp_spp}",
