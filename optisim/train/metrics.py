@@ -129,14 +129,20 @@ def depth_edges(gt: np.ndarray, valid: np.ndarray, jump: float = EDGE_JUMP) -> n
     return edges
 
 
+def edge_distance(gt: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W) Euclidean distance, pixels, of every pixel to the nearest :func:`depth_edges`
+    pixel (inf everywhere in a frame without an edge)."""
+    from scipy.ndimage import distance_transform_edt
+
+    edges = depth_edges(gt, valid)
+    return distance_transform_edt(~edges) if edges.any() else np.full(edges.shape, np.inf)
+
+
 def edge_band_sums(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> dict[int, ErrorSums]:
     """:class:`ErrorSums` per band of :data:`EDGE_BANDS_PX` (by index) of one (H, W) frame:
     each valid pixel by its Euclidean distance to the nearest depth edge pixel (an edge
     pixel is at 0; a frame without an edge puts all its pixels in the last band)."""
-    from scipy.ndimage import distance_transform_edt
-
-    edges = depth_edges(gt, valid)
-    distance = distance_transform_edt(~edges) if edges.any() else np.full(edges.shape, np.inf)
+    distance = edge_distance(gt, valid)
     mask = np.asarray(valid, bool) & (np.asarray(gt) > 0)
     band = np.searchsorted(np.asarray(EDGE_BANDS_PX, np.float64), distance[mask], side="right") - 1
     p, g = np.asarray(pred)[mask], np.asarray(gt)[mask]

@@ -83,17 +83,15 @@ def test_the_training_layouts_put_a_third_of_their_pixels_near_a_depth_edge():
     """A network learns to place a silhouette from the pixels near one. Layouts of a few
     large shapes put 17 % of their pixels within 8 px of a depth edge, against 46 % in
     the rendered clutter; the recipe's many smaller shapes put about 31 % there."""
-    from scipy.ndimage import distance_transform_edt
-
     from optisim.factory.compose import draw_layout
-    from optisim.train.metrics import depth_edges
+    from optisim.train.metrics import edge_distance
 
     recipe = load_recipe("planar_wall")
     rng = np.random.default_rng(0)
     near = lit = 0
     for _ in range(48):
         depth = draw_layout(rng, 180, 320, recipe.layout)
-        distance = distance_transform_edt(~depth_edges(depth, depth > 0))
+        distance = edge_distance(depth, depth > 0)
         near += int((distance[depth > 0] < 8).sum())
         lit += int((depth > 0).sum())
     assert near / lit >= 0.27
