@@ -51,8 +51,10 @@ class SampleSetup:
     seed: int
 
 
-def sample_setup(recipe: Recipe, index: int, render_seed: int | None = None) -> SampleSetup:
-    """The sequence of sample ``index`` (``render_seed`` replaces its own, to measure grain)."""
+def sample_setup(recipe: Recipe, index: int, render_seed: int | None = None, start: float | None = None
+                 ) -> SampleSetup:
+    """The sequence of sample ``index`` (``render_seed`` replaces its own, to measure grain;
+    ``start`` its window's start, to see a scene at a bank phase's window)."""
     from ..apertures import load_aperture
     from ..render.frame import scene_renderer
     from ..render.sequence import SequenceRenderer
@@ -61,7 +63,7 @@ def sample_setup(recipe: Recipe, index: int, render_seed: int | None = None) -> 
     own_seed, emulator_seed, phase, _ = seeds(recipe.seed, 3, index)
     scene, distance = sample_scene(recipe, index, seed % (2**31))
     camera = camera_for(recipe)
-    start = window_start(recipe, phase, recipe.bank.phase_span)
+    start = window_start(recipe, phase, recipe.bank.phase_span) if start is None else start
     trajectory = trajectory_for(recipe)
     render = dataclasses.replace(recipe.render, seed=own_seed if render_seed is None else render_seed)
     mask = load_aperture(recipe.aperture).raster(render.mask_resolution)
@@ -70,9 +72,11 @@ def sample_setup(recipe: Recipe, index: int, render_seed: int | None = None) -> 
     return SampleSetup(sequence, start, emulator_seed, distance, seed)
 
 
-def render_sample(recipe: Recipe, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
-    """Sample ``index``: (event frame (C, H, W), depth (H, W), valid (H, W), object distance, seed)."""
-    setup = sample_setup(recipe, index)
+def render_sample(recipe: Recipe, index: int, start: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
+    """Sample ``index``: (event frame (C, H, W), depth (H, W), valid (H, W), object distance, seed);
+    ``start`` replaces its window's start."""
+    setup = sample_setup(recipe, index, start=start)
     sequence, camera = setup.sequence, setup.sequence.camera
     frame = events_to_frame(sequence.images(), recipe, camera.sensor.height,
                             camera.sensor.width, setup.emulator_seed, setup.start)

@@ -144,6 +144,32 @@ def test_a_wall_by_both_paths_fires_alike(distance):
     assert a["events_per_lit_pixel"] / b["events_per_lit_pixel"] == pytest.approx(1.0, abs=0.05), (a, b)
 
 
+def test_a_rendered_wall_in_a_bank_phases_window_is_that_phases_frame():
+    """The matched comparison (benchmarks/wall_paths.py --matched) renders a sample in the
+    window of a bank phase. Under the servo rig's rocking, the wall seen in that window by
+    both paths is the same event frame up to noise (pixel correlation 0.92-0.95 measured
+    at 320 x 180, over 0.8 here), and not the frame of a window a quarter period later."""
+    from optisim.factory import rendered
+
+    common = ["camera.sensor.width=160", "camera.sensor.height=96"]
+    composed = load_recipe("planar_wall", common + [
+        "bank.albedo=[0.4,0.4]", "bank.depth_min=1.0", "bank.depth_max=1.5", "bank.depth_count=2",
+        "bank.phases=4", "layout.depth_min=1.0", "layout.depth_max=1.5"])
+    m = bank.margin(composed)
+    by_bank = [bank.render_entry(composed, bank.BankEntry(0, 0, p))[:, m:-m, m:-m].sum(0) for p in (0, 1)]
+    end_to_end = load_recipe("box_obstacle_eval", common + [
+        "scenes.scene=wall", "scenes.distances=[1.0]", "scenes.distance_key=objects.wall.distance",
+        "scenes.overrides=[\"objects.wall.albedo=0.4\"]"])
+    start = bank.phase_start(composed, 0, 0)
+    by_render = rendered.render_sample(end_to_end, 0, start=start)[0].sum(0)
+
+    def correlation(a, b):
+        return float(np.corrcoef(a.ravel().astype(np.float64), b.ravel().astype(np.float64))[0, 1])
+
+    same, other = correlation(by_bank[0], by_render), correlation(by_bank[1], by_render)
+    assert same > 0.8 and other < same - 0.1, (same, other)
+
+
 def test_training_flips_across_the_baseline_are_refused(tmp_path):
     """A left-right mirror of a sample is the rig with its projector on the other side:
     its parallax and shadows run the other way (test_compose), so EventDepthDataset
