@@ -11,8 +11,16 @@ rocking, over N windows in each path (the bank's N phases of planar_wall; N rend
 box-benchmark samples of the wall, whose window starts are drawn at random): the mean
 and its standard error of the lit share, the events per frame and per lit pixel.
 
+With ``--matched`` each rendered sample takes the window of the bank phase of its index,
+so the two paths are compared window by window: the ratios of events and of lit pixels,
+the frames' lag-1 autocorrelation (wider footprints, or less grain, raise it), the
+sub-pixel shift between them (a parallax difference), and with ``--run DIR`` the depth a
+trained network reads from each (the median over the view; both paths' frames whole, the
+bank's also thinned binomially to the rendered events).
+
     .venv/bin/python benchmarks/wall_paths.py [--size 96x64] [--depth 1.0] [--traced] [--spp 256]
     .venv/bin/python benchmarks/wall_paths.py --servo 32 [--size 160x96] [--depth 2.5] [--albedo 0.45]
+    .venv/bin/python benchmarks/wall_paths.py --servo 16 --matched --size 320x180 --depth 2.5 --albedo 0.4 --run RUN
 """
 
 from __future__ import annotations
@@ -47,7 +55,48 @@ def servo_stats(frames) -> str:
             f"events per lit pixel {mean_and_error(per_lit)}")
 
 
-def servo_windows(width: int, height: int, depth: float, albedo: float, windows: int) -> None:
+def lag1(frame: np.ndarray) -> float:
+    """Lag-1 autocorrelation of an event frame, mean of the horizontal and vertical."""
+    g = frame - frame.mean()
+    return float(((g[:, 1:] * g[:, :-1]).mean() + (g[1:] * g[:-1]).mean()) / 2 / (g * g).mean())
+
+
+def matched_report(by_bank: list, by_render: list, run: str | None) -> None:
+    """Window by window: the two paths' events, lit pixels, correlation, shift and reading."""
+    from skimage.registration import phase_cross_correlation
+
+    a = [f.sum(0).astype(np.float64) for f in by_bank]
+    b = [f.sum(0).astype(np.float64) for f in by_render]
+    shifts = np.array([phase_cross_correlation(x[8:-8, 8:-8], y[8:-8, 8:-8], upsample_factor=20,
+                                               normalization=None)[0] for x, y in zip(a, b)])
+    events = [y.sum() / x.sum() for x, y in zip(a, b)]
+    lit = [(y > 0).mean() / (x > 0).mean() for x, y in zip(a, b)]
+    print(f"  matched: events rendered / bank {mean_and_error(events)}, lit {mean_and_error(lit)}")
+    print(f"  lag-1 autocorrelation bank {np.mean([lag1(x) for x in a]):.4f}, rendered - bank "
+          f"{mean_and_error([lag1(y) - lag1(x) for x, y in zip(a, b)])}; shift (y, x) {mean_and_error(shifts[:, 0])}, "
+          f"{mean_and_error(shifts[:, 1])} px")
+    if run is None:
+        return
+    import torch
+
+    from optisim.train.checkpoint import load_trained_model
+
+    model, _, _ = load_trained_model(run, "cpu")
+
+    def reading(frames) -> np.ndarray:
+        with torch.no_grad():
+            pred = model(torch.from_numpy(np.stack(frames)[:, None].astype(np.float32))).numpy()[:, 0]
+        return np.median(pred[:, 20:-20, 20:-20].reshape(len(frames), -1), axis=1)
+
+    rng = np.random.default_rng(0)
+    thinned = [rng.binomial(x.astype(np.int64), float(np.mean(events))).astype(np.float64) for x in a]
+    ra, rb, rt = reading(a), reading(b), reading(thinned)
+    print(f"  {run} reads (median over the view, m): bank {mean_and_error(ra)}, rendered {mean_and_error(rb)}, "
+          f"rendered - bank {mean_and_error(rb - ra)}; the bank thinned to the rendered events {mean_and_error(rt)}")
+
+
+def servo_windows(width: int, height: int, depth: float, albedo: float, windows: int, matched: bool = False,
+                  run: str | None = None) -> None:
     """The wall under the recipes' servo motion, over many windows in both paths."""
     common = [f"camera.sensor.width={width}", f"camera.sensor.height={height}"]
     composed = load_recipe("planar_wall", common + [
@@ -63,9 +112,12 @@ def servo_windows(width: int, height: int, depth: float, albedo: float, windows:
         "scenes.scene=wall", f"scenes.distances=[{depth}]", f"samples={windows}",
         "scenes.distance_key=objects.wall.distance", f"scenes.overrides=[\"objects.wall.albedo={albedo}\"]"])
     t0 = time.perf_counter()
-    by_render = [rendered.render_sample(end_to_end, i)[0] for i in range(windows)]
+    starts = [bank.phase_start(composed, 0, p) if matched else None for p in range(windows)]
+    by_render = [rendered.render_sample(end_to_end, i, start=starts[i])[0] for i in range(windows)]
     print(f"servo, wall at {depth:.2f} m, albedo {albedo}, {windows} windows, rendered: {servo_stats(by_render)} "
           f"({time.perf_counter() - t0:.0f} s)")
+    if matched:
+        matched_report(by_bank, by_render, run)
 
 
 def main() -> None:
@@ -77,10 +129,12 @@ def main() -> None:
     parser.add_argument("--servo", type=int, default=0, metavar="N",
                         help="the recipes' servo motion over N windows in each path instead of a drift")
     parser.add_argument("--albedo", type=float, default=0.5, help="the wall's albedo")
+    parser.add_argument("--matched", action="store_true", help="with --servo: the same windows in both paths")
+    parser.add_argument("--run", help="with --matched: a training run whose network reads both paths' frames")
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.split("x"))
     if args.servo:
-        servo_windows(width, height, args.depth, args.albedo, args.servo)
+        servo_windows(width, height, args.depth, args.albedo, args.servo, args.matched, args.run)
         return
     common = [f"camera.sensor.width={width}", f"camera.sensor.height={height}", "motion.kind=linear",
               "motion.velocity=[0.1,0.0,0.0]"]
