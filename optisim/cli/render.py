@@ -329,7 +329,8 @@ def run_render(args: argparse.Namespace) -> int:
     check_output_file(depth_path, overwrite=args.overwrite)
     scene, camera, aperture, projector, rig, render, _ = _setup(args)
     _check_light_paths(camera, render, 1, args.allow_large)
-    renderer = scene_renderer(scene, camera, aperture.raster(render.mask_resolution), projector, render, rig)
+    renderer = scene_renderer(scene, camera, aperture.raster(render.mask_resolution), projector, render, rig,
+                              aperture=aperture)
     image = renderer.render()
     depth = renderer.depth()
     with atomic_paths(args.out, depth_path) as (image_tmp, depth_tmp):  # both files or neither
@@ -381,7 +382,7 @@ def run_render_sequence(args: argparse.Namespace) -> int:
     sequence = dataclasses.replace(sequence, window=args.window, start=args.start, fixed_rate=args.fixed_rate,
                                    max_frames=cap)
     renderer = scene_renderer(scene, camera, aperture.raster(render.mask_resolution), projector, render, rig,
-                              trajectory, sequence.start)
+                              trajectory, sequence.start, aperture=aperture)
     seq = SequenceRenderer(renderer, trajectory, rig, projector, sequence)
     meta = {"scene": scene.name, "aperture": aperture.name, "camera": to_dict(camera), "motion": to_dict(trajectory),
             "rig": to_dict(rig), "projector": to_dict(projector), "render": to_dict(render),

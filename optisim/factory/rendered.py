@@ -66,8 +66,9 @@ def sample_setup(recipe: Recipe, index: int, render_seed: int | None = None, sta
     start = window_start(recipe, phase, recipe.bank.phase_span) if start is None else start
     trajectory = trajectory_for(recipe)
     render = dataclasses.replace(recipe.render, seed=own_seed if render_seed is None else render_seed)
-    mask = load_aperture(recipe.aperture).raster(render.mask_resolution)
-    renderer = scene_renderer(scene, camera, mask, recipe.projector, render, recipe.rig, trajectory, start)
+    aperture = load_aperture(recipe.aperture)
+    renderer = scene_renderer(scene, camera, aperture.raster(render.mask_resolution), recipe.projector, render,
+                              recipe.rig, trajectory, start, aperture=aperture)
     sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, warm_sequence(recipe, start))
     return SampleSetup(sequence, start, emulator_seed, distance, seed)
 

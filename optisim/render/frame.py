@@ -233,11 +233,13 @@ class LocalRays:
 
 def scene_renderer(scene, camera: CameraConfig, mask: np.ndarray | None, projector: ProjectorConfig,
                    render: RenderConfig, rig, trajectory=None, t: float = 0.0,
-                   texture: np.ndarray | None = None):
+                   texture: np.ndarray | None = None, aperture=None):
     """The renderer ``render.renderer`` names (a :class:`FrameRenderer`, or a
     :class:`~optisim.render.layered.LayeredRenderer` for a mask with the layered one) for
     a :class:`~optisim.render.scene.Scene` with the rig at time ``t`` of ``trajectory``
-    (the rest pose when there is none). Without a mask it renders the sharp image."""
+    (the rest pose when there is none). Without a mask it renders the sharp image. The
+    ``aperture`` that ``mask`` rasters lets the layered renderer raster it as finely as
+    each layer's PSF needs."""
     from ..motion import LinearTranslation
     from .scene import scene_shapes
     from .variant import use_variant
@@ -245,8 +247,10 @@ def scene_renderer(scene, camera: CameraConfig, mask: np.ndarray | None, project
     use_variant(render.variant)  # shapes are built with the variant's types
     if trajectory is None:
         trajectory = LinearTranslation(velocity=(0.0, 0.0, 0.0))
-    cls = FrameRenderer
+    poses = rig.camera_pose(trajectory, t).matrix, rig.projector_pose(trajectory, t).matrix
     if mask is not None and render.renderer == "layered":
-        from .layered import LayeredRenderer as cls
-    return cls(scene_shapes(scene), camera, mask, projector, render, rig.camera_pose(trajectory, t).matrix,
-               rig.projector_pose(trajectory, t).matrix, texture=texture)
+        from .layered import LayeredRenderer
+
+        return LayeredRenderer(scene_shapes(scene), camera, mask, projector, render, *poses, texture=texture,
+                               aperture=aperture)
+    return FrameRenderer(scene_shapes(scene), camera, mask, projector, render, *poses, texture=texture)

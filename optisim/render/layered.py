@@ -53,7 +53,7 @@ from ..optics import wave
 from .camera import pixel_centres, pixel_directions, project
 from .frame import FrameRenderer, LocalRays, RenderConfig
 from .projector import ProjectorConfig, dot_texture
-from .psf import PATCH_LOBES, PSFSpec, analytic_psf
+from .psf import PATCH_LOBES, PSFSpec, analytic_psf, aperture_raster
 
 #: PSFs kept per process across frames and samples (one camera, mask and bin each).
 _PSF_CACHE: dict[tuple, np.ndarray] = {}
@@ -122,15 +122,21 @@ def open_fraction(mask: np.ndarray) -> float:
 
 
 def layer_psf(mask: np.ndarray, mask_key: str, camera: CameraConfig, index: int, width: float,
-              stroke_width: float | None) -> np.ndarray:
+              stroke_width: float | None, aperture=None) -> np.ndarray:
     """THE PSF of layer ``index`` on ``camera``'s pixels (wave optics, or geometric when
-    ``stroke_width`` is ``None``); cached per process, so frames and samples share it."""
-    key = (mask_key, camera, index, width, stroke_width)
+    ``stroke_width`` is ``None``); cached per process, so frames and samples share it.
+
+    Given the ``aperture``, its raster is the one :func:`~optisim.render.psf.aperture_raster`
+    makes fine enough for the layer's depth, as the bank's PSFs have it (the same PSF in
+    every path: the W's 256-cell raster blurs 1-1.7 % narrower at the sub-pixels' pitch);
+    otherwise ``mask`` itself."""
+    key = (mask_key, camera, index, width, stroke_width, aperture is not None)
     psf = _PSF_CACHE.get(key)
     if psf is None:
         depth = layer_depth(index, width)
         spec = PSFSpec(camera, size=psf_size(camera, depth, stroke_width), diffraction=stroke_width is not None)
-        psf = analytic_psf(mask, spec, depth)
+        raster = mask if aperture is None else aperture_raster(aperture, spec, [depth])
+        psf = analytic_psf(raster, spec, depth)
         if len(_PSF_CACHE) >= _PSF_CACHE_SIZE:
             _PSF_CACHE.clear()
         _PSF_CACHE[key] = psf
@@ -260,11 +266,13 @@ class LayeredRenderer:
         render: ``sharp_spp``, ``layer_step``, ``layer_near``, ``diffraction``, seed.
         camera_pose, projector_pose: initial 4x4 poses (OpenCV frames).
         texture: the projector's texture (default: its dot pattern).
+        aperture: the :class:`~optisim.apertures.Aperture` ``mask`` rasters; each layer's
+            PSF then takes a raster fine enough for its depth (:func:`layer_psf`).
     """
 
     def __init__(self, shapes: dict[str, dict], camera: CameraConfig, mask: np.ndarray, projector: ProjectorConfig,
                  render: RenderConfig, camera_pose: np.ndarray, projector_pose: np.ndarray,
-                 texture: np.ndarray | None = None) -> None:
+                 texture: np.ndarray | None = None, aperture=None) -> None:
         check_layered(render)
         mask = np.asarray(mask, dtype=np.float32)
         if mask.ndim != 2 or mask.shape[0] != mask.shape[1] or mask.min() < 0 or mask.sum() <= 0:
@@ -272,7 +280,9 @@ class LayeredRenderer:
         self.camera = camera
         self.render_config = render
         self.mask = mask
-        self.mask_key = hashlib.sha256(mask.tobytes() + str(mask.shape).encode()).hexdigest()
+        self.aperture = aperture
+        self.mask_key = (aperture.sha256 if aperture is not None
+                         else hashlib.sha256(mask.tobytes() + str(mask.shape).encode()).hexdigest())
         self.open_fraction = open_fraction(mask)
         self.stroke_width = wave.mean_stroke_width(mask, camera.lens.mask_diameter) if render.diffraction else None
         self.margin = margin_px(camera, render.layer_near, self.stroke_width)
@@ -314,7 +324,7 @@ class LayeredRenderer:
 
     def psf(self, index: int) -> np.ndarray:
         """THE PSF of layer ``index`` on the fine pixels."""
-        return layer_psf(self.mask, self.mask_key, self.fine, index, self.width, self.stroke_width)
+        return layer_psf(self.mask, self.mask_key, self.fine, index, self.width, self.stroke_width, self.aperture)
 
     def render(self) -> np.ndarray:
         """The (H, W) float32 coded image at the current poses."""
