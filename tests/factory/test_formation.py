@@ -64,7 +64,7 @@ def test_bank_and_rendered_samples_both_start_before_the_window(monkeypatch):
     from optisim.factory import rendered
 
     _Capture.seen = []
-    monkeypatch.setattr(frame_module, "scene_renderer", lambda *args: None)
+    monkeypatch.setattr(frame_module, "scene_renderer", lambda *args, **kwargs: None)
     monkeypatch.setattr(sequence_module, "SequenceRenderer", _Capture)
     counted = []
     fake = lambda frames, recipe, h, w, seed, start: counted.append(start) or np.zeros((1, h, w), np.float32)
