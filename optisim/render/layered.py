@@ -267,7 +267,8 @@ class LayeredRenderer:
         camera_pose, projector_pose: initial 4x4 poses (OpenCV frames).
         texture: the projector's texture (default: its dot pattern).
         aperture: the :class:`~optisim.apertures.Aperture` ``mask`` rasters; each layer's
-            PSF then takes a raster fine enough for its depth (:func:`layer_psf`).
+            PSF then takes a raster fine enough for its depth (:func:`layer_psf`), and
+            the light is scaled by its exact open fraction.
     """
 
     def __init__(self, shapes: dict[str, dict], camera: CameraConfig, mask: np.ndarray, projector: ProjectorConfig,
@@ -283,7 +284,8 @@ class LayeredRenderer:
         self.aperture = aperture
         self.mask_key = (aperture.sha256 if aperture is not None
                          else hashlib.sha256(mask.tobytes() + str(mask.shape).encode()).hexdigest())
-        self.open_fraction = open_fraction(mask)
+        # the exact open area where it is known: the bank scales its walls by it
+        self.open_fraction = aperture.open_fraction if aperture is not None else open_fraction(mask)
         self.stroke_width = wave.mean_stroke_width(mask, camera.lens.mask_diameter) if render.diffraction else None
         self.margin = margin_px(camera, render.layer_near, self.stroke_width)
         self.width = layer_width(camera, render.layer_step)

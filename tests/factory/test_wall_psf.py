@@ -37,7 +37,7 @@ def test_the_rendered_layers_take_the_banks_psf(name, depth):
     sub-pixels' pitch, is blurred by the PSF the bank's walls get at that depth, within
     1e-3 in total variation (the patches' sizes differ by a few pixels: 2e-4 to 5e-4). On the 256-cell
     raster the renderer once used for every layer, the W's PSF was 4e-3 off and 1-1.7 %
-    narrower, which the zero-shot network read as 1-2.5 cm nearer (README)."""
+    narrower."""
     from optisim.optics import wave
     from optisim.render import layered
 

@@ -19,7 +19,8 @@ from optisim.config import CameraConfig, SensorConfig
 from optisim.errors import ConfigError
 from optisim.motion import Rig
 from optisim.render.frame import RenderConfig, scene_renderer
-from optisim.render.layered import blur_px, composite_layers, grain, layer_depth, layer_indices, layer_width, margin_px
+from optisim.render.layered import (blur_px, composite_layers, grain, layer_depth, layer_indices, layer_width, margin_px,
+                                    open_fraction)
 from optisim.render.projector import ProjectorConfig
 from optisim.render.psf import PSFSpec, analytic_psf
 from optisim.render.scene import scene_from_dict
@@ -120,6 +121,24 @@ def test_border_pixels_get_full_light():
         assert corner.mean() == pytest.approx(centre, rel=0.03)
     assert image[0].mean() == pytest.approx(centre, rel=0.02)
     assert image[:, 0].mean() == pytest.approx(centre, rel=0.02)
+
+
+def test_the_light_is_scaled_by_the_apertures_exact_open_fraction():
+    """Given the aperture, a uniformly lit wall is as bright as its exact open area lets
+    through (what the bank scales its walls by), not the 256-cell raster's share (Zhou1:
+    0.42941 against 0.42915). Same seed, so the sharp images are the same."""
+    zhou1 = load_aperture("zhou1")
+    mask = zhou1.raster(256)
+    camera = TINY.with_mask_diameter(zhou1.frame_diameter_mm * 1e-3)
+    flood = np.ones((64, 64), np.float32)
+    config = RenderConfig(sharp_spp=64, seed=1)
+    walls = scene({"wall": wall(2.0)})
+    exact, rastered = (scene_renderer(walls, camera, mask, NARROW, config, ON_AXIS, texture=flood,
+                                      aperture=aperture).render() for aperture in (zhou1, None))
+    centre = (slice(16, 32), slice(24, 40))
+    ratio = exact[centre].mean() / rastered[centre].mean()
+    assert ratio == pytest.approx(zhou1.open_fraction / open_fraction(mask), rel=2e-5)
+    assert abs(ratio - 1) > 4e-4  # the two areas differ by more than the tolerance
 
 
 def total_variation(a: np.ndarray, b: np.ndarray) -> float:
