@@ -35,6 +35,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import scipy.fft
+from threadpoolctl import threadpool_limits
 
 __all__ = ["WavePSF", "UndersampledError", "wave_psf", "check_sampling", "pupil_spacing_limit",
            "source_spectrum", "spectral_sample_count", "open_bounds", "mean_stroke_width", "fresnel_number",
@@ -233,11 +234,15 @@ def wave_psf(pupil: np.ndarray, pupil_width: float, *, sensor_distance: float, i
     check_sampling(crop.shape, da, float(wavelengths.min()), sensor_distance, extent, pixel_pitch, size)
     psf = np.zeros((size, size), np.float64)
     captured = 0.0
-    for wavelength, weight in zip(wavelengths, weights):
-        patch, total = _monochromatic(crop, rows, cols, da, float(wavelength), sensor_distance, defocus,
-                                      pixel_pitch, size)
-        psf += weight * patch / total
-        captured += weight * float(patch.sum()) / total
+    # one BLAS thread: a threaded matrix product sums in an order set by the thread count,
+    # and the PSF's last bits would then differ between machines (and move events across
+    # their threshold); one thread is as fast at these sizes
+    with threadpool_limits(limits=1):
+        for wavelength, weight in zip(wavelengths, weights):
+            patch, total = _monochromatic(crop, rows, cols, da, float(wavelength), sensor_distance, defocus,
+                                          pixel_pitch, size)
+            psf += weight * patch / total
+            captured += weight * float(patch.sum()) / total
     return WavePSF((psf / psf.sum()).astype(np.float32), captured)
 
 

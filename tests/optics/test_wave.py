@@ -281,3 +281,24 @@ def test_agrees_with_hcipy_at_every_depth(name):
     pytest.importorskip("hcipy", reason="hcipy (the test extra) is not installed")
     tvs = hcipy_tvs(name, "full", 65, 8, np.round(np.arange(0.3, 2.51, 0.1), 3))
     assert max(tvs) <= 0.02, tvs
+
+
+def test_the_psf_has_the_same_bits_whatever_the_blas_threads():
+    """A PSF file, a bank and the events made from them are the same on every machine: the
+    Fresnel sums do not depend on how many threads the matrix products run on (with two,
+    they once differed in the last bits, up to 2e-8, enough to move an event across its
+    threshold)."""
+    from threadpoolctl import threadpool_limits
+
+    from optisim.factory import bank
+    from optisim.factory.recipe import load_recipe
+
+    camera = bank.camera_for(load_recipe("quick"))
+    aperture = load_aperture("w")
+    spec = PSFSpec(camera, size=65)
+    mask = aperture_raster(aperture, spec, [1.0])
+    psfs = []
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads):
+            psfs.append(wave_psf_of(mask, spec, 1.0).psf)
+    assert np.array_equal(psfs[0], psfs[1])
