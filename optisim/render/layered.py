@@ -55,6 +55,11 @@ from .frame import FrameRenderer, LocalRays, RenderConfig
 from .projector import ProjectorConfig, dot_texture
 from .psf import PATCH_LOBES, PSFSpec, analytic_psf, aperture_raster
 
+#: Layers less than this much blur apart (pixels) do not occlude each other: where the
+#: relative blur is under a pixel, what a nearer surface hides of a farther one's light
+#: cone lies within a pixel of its silhouette.
+SEAM_BLUR_PX = 1.0
+
 #: PSFs kept per process across frames and samples (one camera, mask and bin each).
 _PSF_CACHE: dict[tuple, np.ndarray] = {}
 _PSF_CACHE_SIZE = 1024
@@ -143,33 +148,43 @@ def layer_psf(mask: np.ndarray, mask_key: str, camera: CameraConfig, index: int,
     return psf
 
 
-def composite_layers(sharp: np.ndarray, layers: np.ndarray, psf_of) -> np.ndarray:
+def composite_layers(sharp: np.ndarray, layers: np.ndarray, psf_of, gap: int = 0) -> np.ndarray:
     """Back-to-front composition of depth layers, each blurred by its own PSF.
 
     Layer k (larger k = nearer) with light L_k = sharp * [layer == k] and coverage
     A_k = [layer == k]: C <- C * (1 - A_k * h_k) + L_k * h_k, from the farthest layer to
-    the nearest. Each convolution is done on the layer's bounding box grown by the
-    PSF's reach, so a thin or small layer costs little.
+    the nearest, except that a layer does not cut the light of the ``gap`` layers just
+    behind it. Those lie within ``gap`` blur steps of it, one surface across a seam
+    between layers: a point there is not occluded by its neighbours, and cutting
+    its light left a dark seam (half a dot's light, where a plane straddled two layers).
+    Each convolution is done on the layer's bounding box grown by the PSF's reach, so a
+    thin or small layer costs little.
 
     Args:
         sharp: (H, W) pinhole image.
         layers: (H, W) layer index per pixel, -1 for no return (no light, no cover).
         psf_of: layer index -> PSF (odd square, unit sum).
+        gap: layers this close behind a layer are not occluded by it.
     """
     height, width = sharp.shape
     out = np.zeros((height, width), np.float64)
+    recent: list[tuple[int, tuple[slice, slice], np.ndarray]] = []  # within ``gap`` of the current layer
     for k in np.unique(layers[layers >= 0]):
+        while recent and recent[0][0] < k - gap:  # now farther than the gap: behind what comes next
+            _, box, light = recent.pop(0)
+            out[box] += light
         cover = layers == k
         psf = psf_of(int(k))
         r = psf.shape[0] // 2
         rows, cols = np.nonzero(cover.any(axis=1))[0], np.nonzero(cover.any(axis=0))[0]
-        i0, i1 = max(rows[0] - r, 0), min(rows[-1] + r + 1, height)
-        j0, j1 = max(cols[0] - r, 0), min(cols[-1] + r + 1, width)
-        c = cover[i0:i1, j0:j1].astype(np.float64)
-        light = fftconvolve(sharp[i0:i1, j0:j1] * c, psf, mode="same")
+        box = (slice(max(rows[0] - r, 0), min(rows[-1] + r + 1, height)),
+               slice(max(cols[0] - r, 0), min(cols[-1] + r + 1, width)))
+        c = cover[box].astype(np.float64)
         alpha = np.clip(fftconvolve(c, psf, mode="same"), 0.0, 1.0)
-        region = out[i0:i1, j0:j1]
-        out[i0:i1, j0:j1] = region * (1.0 - alpha) + np.clip(light, 0.0, None)
+        out[box] *= 1.0 - alpha
+        recent.append((int(k), box, np.clip(fftconvolve(sharp[box] * c, psf, mode="same"), 0.0, None)))
+    for _, box, light in recent:
+        out[box] += light
     return out
 
 
@@ -334,7 +349,8 @@ class LayeredRenderer:
             self._widen_dots()
         sharp = self.sharp.render().astype(np.float64)
         layers = layer_indices(self.sharp.depth(), self.width)
-        coded = binned(composite_layers(sharp, layers, self.psf), self.supersample) * self.open_fraction
+        gap = int(round(SEAM_BLUR_PX / self.render_config.layer_step))
+        coded = binned(composite_layers(sharp, layers, self.psf, gap), self.supersample) * self.open_fraction
         return np.ascontiguousarray(self._crop(coded), dtype=np.float32)
 
     def depth(self, camera_pose: np.ndarray | None = None) -> np.ndarray:

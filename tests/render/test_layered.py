@@ -222,6 +222,28 @@ def test_composition_occludes_back_to_front():
     assert out[0, 4] == pytest.approx((1 / 3) * (1 - 2 / 3) + 4 / 3)
     assert out[0, 6] == pytest.approx(2.0)
     assert out[0, 8] == pytest.approx(2 / 3)
+    # layers within the gap are one surface: each side's blur adds, nothing is cut
+    seamless = composite_layers(sharp * np.array([[1, 1, 1, 1, 2, 2, 2, 2, 0]]), layers, lambda k: box, gap=1)
+    assert seamless[0, 3] == pytest.approx(2 / 3 + 2 / 3)
+    assert seamless[0, 4] == pytest.approx(1 / 3 + 4 / 3)
+
+
+def test_a_surface_across_layers_has_no_seam():
+    """A flood-lit wall at 1.27 m turned by 17 degrees about the vertical crosses from one
+    depth layer into the next; it images as evenly as a smooth surface does (the profile across it
+    within 1 % of a quadratic fit; measured 0.3 %): a layer does not cut the light of its
+    neighbours on the same surface. Cutting it left a dark seam between the layers, 21 %
+    deep here (and half a dot's light on a wall at 2.25 m under the servo's turn)."""
+    flood = np.ones((64, 64), np.float32)
+    walls = {"wall": {**wall(1.27), "normal": [0.3, 0.0, -1.0]}}
+    depth = scene_renderer(scene(walls), TINY, MASK, NARROW, LAYERED, ON_AXIS).depth()
+    crossed = np.unique(layer_indices(depth[12:36, 8:56], layer_width(TINY, LAYERED.layer_step)))
+    assert len(crossed) >= 2
+    image = render(walls, dataclasses.replace(LAYERED, sharp_spp=1024), texture=flood)
+    profile = image[12:36, 8:56].mean(axis=0)
+    x = np.arange(len(profile))
+    fit = np.polyval(np.polyfit(x, profile, 2), x)
+    assert np.abs(profile / fit - 1).max() < 0.01
 
 
 def test_light_paths_go_only_to_dots_that_reach_the_view():
