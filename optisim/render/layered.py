@@ -304,6 +304,7 @@ class LayeredRenderer:
         self.stroke_width = wave.mean_stroke_width(mask, camera.lens.mask_diameter) if render.diffraction else None
         self.margin = margin_px(camera, render.layer_near, self.stroke_width)
         self.width = layer_width(camera, render.layer_step)
+        self.seam_gap = int(round(SEAM_BLUR_PX / render.layer_step))  # layers apart that do not occlude
         k = self.supersample = render.supersample
         self.fine = widened(camera, self.margin, k)
         sharp = sharp_render(render, render.sharp_spp, k)
@@ -349,8 +350,7 @@ class LayeredRenderer:
             self._widen_dots()
         sharp = self.sharp.render().astype(np.float64)
         layers = layer_indices(self.sharp.depth(), self.width)
-        gap = int(round(SEAM_BLUR_PX / self.render_config.layer_step))
-        coded = binned(composite_layers(sharp, layers, self.psf, gap), self.supersample) * self.open_fraction
+        coded = binned(composite_layers(sharp, layers, self.psf, self.seam_gap), self.supersample) * self.open_fraction
         return np.ascontiguousarray(self._crop(coded), dtype=np.float32)
 
     def depth(self, camera_pose: np.ndarray | None = None) -> np.ndarray:
