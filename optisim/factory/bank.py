@@ -28,7 +28,6 @@ from .. import __version__, optics
 from ..config import to_dict
 from ..io import atomic_path, stable_hash
 from ..render.psf import PSF_MODEL
-from .executors import single_threaded_blas
 from .observe import camera_for, events_to_frame, noise_frame, seeds, trajectory_for, warm_sequence, window_start
 from .recipe import Recipe
 
@@ -232,9 +231,8 @@ def depth_psfs(recipe: Recipe) -> np.ndarray:
 
     aperture = load_aperture(recipe.aperture)
     camera = camera_for(recipe)
-    with single_threaded_blas():  # as the tasks compute them: the same bits on every machine
-        return stack_psfs([np.asarray(wall_psf(recipe.aperture, aperture.sha256, camera, float(z), recipe.render.mount),
-                                      np.float64) for z in recipe.bank.depths])
+    return stack_psfs([np.asarray(wall_psf(recipe.aperture, aperture.sha256, camera, float(z), recipe.render.mount),
+                                  np.float64) for z in recipe.bank.depths])
 
 
 def stack_psfs(psfs: list[np.ndarray]) -> np.ndarray:

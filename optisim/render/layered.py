@@ -135,7 +135,7 @@ def layer_psf(mask: np.ndarray, mask_key: str, camera: CameraConfig, index: int,
     makes fine enough for the layer's depth, as the bank's PSFs have it (the same PSF in
     every path: the W's 256-cell raster blurs 1-1.7 % narrower at the sub-pixels' pitch);
     otherwise ``mask`` itself."""
-    key = (mask_key, camera, index, width, stroke_width, aperture is not None)
+    key = (mask_key, camera, index, width, stroke_width)  # mask_key names the aperture when given
     psf = _PSF_CACHE.get(key)
     if psf is None:
         depth = layer_depth(index, width)
