@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--out", required=True, type=Path, help="output directory (also the cache of finished configs)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="a CPU-sized run (small datasets, the quick network)")
+    size.add_argument("--medium", action="store_true",
+                      help="CPU settings that tell masks apart at one focus distance (about 25 min for six masks "
+                           "on 2 cores; README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
     a.add_argument("--no-learned", action="store_true", help="analytic criteria and printability only")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
@@ -39,12 +42,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.set_defaults(func=run_apertures)
 
 
+def bench_settings(args: argparse.Namespace):
+    """The settings its size flag names (the full ones without one)."""
+    from ..design.run import BenchSettings
+
+    for size in ("tiny", "quick", "medium"):
+        if getattr(args, size, False):
+            return getattr(BenchSettings, size)()
+    return BenchSettings()
+
+
 def run_apertures(args: argparse.Namespace) -> int:
     import dataclasses
 
     from ..apertures import export_stl, load_aperture
     from ..design.report import best_sentence, best_rows, summary_rows, write_report
-    from ..design.run import BenchSettings, run_benchmark
+    from ..design.run import run_benchmark
     from ..errors import OptisimError
     from ..factory.executors import make_executor
     from ..io import check_resumable_folder, mark_output_folder
@@ -59,7 +72,7 @@ def run_apertures(args: argparse.Namespace) -> int:
         raise OptisimError(f"--focus {args.focus!r}: expected metres, e.g. 0.25,0.5,0.75") from None
     if any(f <= 0.016 for f in focuses):
         raise OptisimError("--focus: every focus distance must exceed the 16 mm focal length")
-    settings = BenchSettings.tiny() if args.tiny else BenchSettings.quick() if args.quick else BenchSettings()
+    settings = bench_settings(args)
     if args.no_learned:
         settings = dataclasses.replace(settings, learned=False)
     if args.seeds is not None:
@@ -75,7 +88,7 @@ def run_apertures(args: argparse.Namespace) -> int:
     with make_executor(args.executor, args.workers, args.address) as executor:
         results = run_benchmark(settings, apertures, focuses, args.out, executor)
     computed = sum(not r["cached"] for r in results)
-    mode = "tiny" if args.tiny else "quick" if args.quick else "full"
+    mode = next((m for m in ("tiny", "quick", "medium") if getattr(args, m)), "full")
     notes = [f"{len(apertures)} apertures x {len(focuses)} focus distances, {mode} settings, "
              f"{settings.seeds} training seed(s) per configuration; {computed} configuration(s) computed, "
              f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the full sensor's 4.86 um "

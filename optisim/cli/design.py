@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Optimise the mask (a grid of cells) and a depth network together, through a differentiable "
                     "model of the PSF and of the event frame, under the printing constraints of 'aperture "
                     "check'. Writes mask.svg, mask.stl, loss_curve.png, evolution.png and design.json, then "
-                    "benchmarks the mask beside the six of the paper (bench apertures --quick) unless --no-bench.")
+                    "benchmarks the mask beside the six of the paper (bench apertures --quick, or --bench medium) unless "
+                    "--no-bench.")
     a.add_argument("--focus", type=float, default=0.5, help="focus distance Z_f in metres (default 0.5)")
     a.add_argument("--depths", default="0.5:2.5", help="design depth range MIN:MAX in metres (default 0.5:2.5)")
     a.add_argument("--out", required=True, type=Path, help="output directory")
@@ -34,10 +35,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
     a.add_argument("--no-bench", action="store_true", help="skip the benchmark beside the six masks")
-    a.add_argument("--seeds", type=int, default=None, help="training seeds of the benchmark (its --quick default)")
+    a.add_argument("--bench", choices=["quick", "medium"], default="quick",
+                   help="settings of the benchmark beside the six masks: quick (the default, within the 30-minute "
+                        "CPU budget, tells no mask apart) or medium (tells masks apart, about 30 min more)")
+    a.add_argument("--seeds", type=int, default=None, help="training seeds of the benchmark (its settings' default)")
     a.add_argument("--bench-out", type=Path, default=None,
                    help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' "
-                        "directory reuses its six masks' results")
+                        "directory with the same settings reuses its six masks' results")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
     a.set_defaults(func=run_design)
@@ -88,9 +92,17 @@ def settings_from(args: argparse.Namespace):
     return settings
 
 
-def run_design(args: argparse.Namespace) -> int:
+def benchmark_settings(args: argparse.Namespace):
+    """Settings of the benchmark beside the six masks: --bench's (--tiny's), with --seeds."""
     import dataclasses
 
+    from ..design.run import BenchSettings
+
+    bench = BenchSettings.tiny() if args.tiny else getattr(BenchSettings, args.bench)()
+    return bench if args.seeds is None else dataclasses.replace(bench, seeds=args.seeds)
+
+
+def run_design(args: argparse.Namespace) -> int:
     import torch
 
     from ..apertures import BUILTIN_APERTURES
@@ -130,12 +142,10 @@ def run_design(args: argparse.Namespace) -> int:
     if args.no_bench:
         return 0
     from ..design.report import summary_rows, write_report
-    from ..design.run import BenchSettings, run_benchmark
+    from ..design.run import run_benchmark
     from ..factory.executors import make_executor
 
-    bench = BenchSettings.tiny() if args.tiny else BenchSettings.quick()
-    if args.seeds is not None:
-        bench = dataclasses.replace(bench, seeds=args.seeds)
+    bench = benchmark_settings(args)
     apertures = [*BUILTIN_APERTURES, str(paths["svg"])]
     mark_output_folder(bench_out)
     with make_executor("local", args.workers, None) as executor:

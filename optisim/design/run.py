@@ -87,6 +87,17 @@ class BenchSettings:
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"))
 
     @classmethod
+    def medium(cls) -> BenchSettings:
+        """The CPU settings that tell masks apart at one focus distance: four times the
+        quick training set, a denser bank, 12 epochs and every box distance once; the six
+        masks at one focus in about 25 minutes on 2 cores (README)."""
+        quick = cls.quick()
+        return dataclasses.replace(
+            quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
+                               "bank.phases=4", *SMALL_SET_LAYOUTS),
+            train_config_sets=("epochs=12", "bn_batches=4"), eval_sets=("samples=21", "shard_size=7"))
+
+    @classmethod
     def tiny(cls) -> BenchSettings:
         """The smallest settings that exercise every stage (for tests and CI)."""
         return cls(depths=(0.4, 0.8, 1.6), psf_size=65, seeds=2,

@@ -175,3 +175,31 @@ def test_the_small_runs_train_on_the_layouts_their_figures_were_measured_with():
         assert shapes(load_recipe(settings.train_recipe, list(settings.train_sets)).layout) == few_large
     assert shapes(optimise.wall_recipe(optimise.DesignSettings()).layout) == few_large
     assert shapes(load_recipe("planar_wall").layout) != few_large
+
+
+def test_the_medium_settings_are_the_quick_ones_scaled_up_and_every_box_distance_once():
+    """--medium is the CPU setting the README's separated ranking was measured with: more
+    training samples and epochs than --quick on the same layouts, and an evaluation that
+    renders each of the box benchmark's distances exactly once."""
+    from optisim.cli import build_parser
+    from optisim.cli.bench import bench_settings
+    from optisim.design.run import BenchSettings
+    from optisim.factory.recipe import load_recipe
+    from optisim.train.config import load_train_config
+
+    quick, medium = BenchSettings.quick(), BenchSettings.medium()
+    args = build_parser().parse_args(["bench", "apertures", "--medium", "--out", "x"])
+    assert bench_settings(args) == medium
+    q_train, m_train = (load_recipe(s.train_recipe, list(s.train_sets)) for s in (quick, medium))
+    assert m_train.samples >= 4 * q_train.samples and m_train.layout == q_train.layout
+    assert m_train.bank.depth_count * m_train.bank.phases > q_train.bank.depth_count * q_train.bank.phases
+    q_cfg, m_cfg = (load_train_config(s.train_config, list(s.train_config_sets)) for s in (quick, medium))
+    assert m_cfg.epochs > q_cfg.epochs and m_cfg.model == q_cfg.model
+    box = load_recipe(medium.eval_recipe, list(medium.eval_sets))
+    assert box.samples == len(box.scenes.distances) == len(set(box.scenes.distances))
+    assert medium.seeds == quick.seeds == 2
+
+
+def test_bench_size_flags_exclude_each_other(cli):
+    result = cli("bench", "apertures", "--quick", "--medium", "--out", "x")
+    assert result.code == 2 and "not allowed with argument" in result.err

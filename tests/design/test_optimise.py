@@ -109,3 +109,20 @@ def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
     margin = (2 * math.ceil(blur / 2 + 4) + 1) // 2 + 1  # as optimise_mask sizes the PSF
     assert settings.crop[0] + 2 * margin <= camera.sensor.height
     assert settings.crop[1] + 2 * margin <= camera.sensor.width
+
+
+def test_the_designed_mask_is_benchmarked_with_the_settings_asked_for():
+    """--bench medium benchmarks beside the six with the settings that tell masks apart;
+    --seeds changes only the seeds, and quick stays the default."""
+    import dataclasses
+
+    from optisim.cli import build_parser
+    from optisim.cli.design import benchmark_settings
+    from optisim.design.run import BenchSettings
+
+    def parsed(*extra):
+        return benchmark_settings(build_parser().parse_args(["design", "aperture", "--out", "x", *extra]))
+
+    assert parsed() == BenchSettings.quick()
+    assert parsed("--bench", "medium", "--seeds", "3") == dataclasses.replace(BenchSettings.medium(), seeds=3)
+    assert parsed("--tiny", "--bench", "medium") == BenchSettings.tiny()
