@@ -1,12 +1,15 @@
-"""Minutes of ``optisim bench apertures --quick`` end to end (6 apertures x 3 focus distances
-by default), as a user runs it: the command in a fresh process, every core, report written.
+"""Minutes of ``optisim bench apertures --quick`` (or ``--medium``) end to end, as a user runs
+it: the command in a fresh process, every core, report written.
 
-Target (issues #12 and #16): at most 15 minutes on 2 CPU cores, the training seeds included.
-Prints each configuration's line as it finishes, the total, and the machine's load before
-and after (a loaded machine slows every figure). Cold: the banks are built in a fresh
-cache, as on a first run.
+Targets: ``--quick``, 6 apertures x 3 focus distances, at most 15 minutes on 2 CPU cores, the
+training seeds included (issues #12 and #16); ``--medium``, the six at one focus distance, about
+25 minutes (README). Prints each configuration's line as it finishes, the total, and the
+machine's load before and after (a loaded machine slows every figure). Cold: the banks are
+built in a fresh cache, as on a first run. ``--keep DIR`` keeps the benchmark folder (its
+report, and a cache that ``design aperture --bench-out DIR`` reuses); by default it is removed.
 
-    .venv/bin/python benchmarks/bench_apertures.py [--apertures w,zhou1] [--focus 0.5] [--seeds 2]
+    .venv/bin/python benchmarks/bench_apertures.py [--settings quick|medium] [--apertures w,zhou1]
+        [--focus 0.5] [--seeds 2] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -19,18 +22,26 @@ import tempfile
 import time
 from pathlib import Path
 
+TARGET_MIN = {"quick": 15, "medium": 25}
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--settings", choices=sorted(TARGET_MIN), default="quick")
     parser.add_argument("--apertures", default="pinhole,open,zhou1,zhou2,levin,w")
-    parser.add_argument("--focus", default="0.25,0.5,0.75")
-    parser.add_argument("--seeds", default=None, help="training seeds (the --quick default when omitted)")
+    parser.add_argument("--focus", default=None, help="focus distances (default 0.25,0.5,0.75; 0.5 with medium)")
+    parser.add_argument("--seeds", default=None, help="training seeds (the settings' default when omitted)")
     parser.add_argument("--workers", default=str(os.cpu_count() or 1))
+    parser.add_argument("--keep", type=Path, default=None, help="benchmark folder to keep (must not exist yet)")
     args = parser.parse_args()
+    if args.keep is not None and args.keep.exists():
+        parser.error(f"--keep {args.keep}: exists; choose a new folder")
+    focus = args.focus or ("0.5" if args.settings == "medium" else "0.25,0.5,0.75")
     load = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "optisim.cli", "bench", "apertures", "--quick", "--apertures", args.apertures,
-               "--focus", args.focus, "--out", str(Path(tmp) / "bench"), "--workers", args.workers]
+        out = args.keep or Path(tmp) / "bench"
+        cmd = [sys.executable, "-m", "optisim.cli", "bench", "apertures", f"--{args.settings}",
+               "--apertures", args.apertures, "--focus", focus, "--out", str(out), "--workers", args.workers]
         if args.seeds:
             cmd += ["--seeds", args.seeds]
         print(" ".join(cmd[2:]))
@@ -38,9 +49,10 @@ def main() -> None:
         env = {**os.environ, "TQDM_DISABLE": "1", "OPTISIM_CACHE": str(Path(tmp) / "cache")}
         subprocess.run(cmd, check=True, env=env)
         wall = time.perf_counter() - start
-    configs = len(args.apertures.split(",")) * len(args.focus.split(","))
+    configs = len(args.apertures.split(",")) * len(focus.split(","))
     print(f"{configs} configurations in {wall / 60:.1f} min ({wall / configs:.0f} s each with {args.workers} "
-          f"workers); target 15 min for 18 on 2 cores")
+          f"workers); {args.settings} target {TARGET_MIN[args.settings]} min for the six masks "
+          f"at {'one focus' if args.settings == 'medium' else 'three focus distances'} on 2 cores")
     print(f"load average before {load[0]:.1f}, after {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

@@ -159,15 +159,24 @@ def run_design(args: argparse.Namespace) -> int:
 
 
 def verdict(rows: list[dict]) -> str:
-    """The designed mask against the best of the six, in the target's terms."""
+    """The designed mask against the best of the six, in the target's terms: on the box and
+    on every further scene of the benchmark, one line each."""
+    scenes = sorted({k[:-len("_l1_cm")] for row in rows for k in row if k.endswith("_l1_cm") and k != "l1_cm"})
+    lines = [_verdict_on(rows, "", "box"), *(_verdict_on(rows, f"{name}_", name) for name in scenes)]
+    reached = all(line.endswith(": reached") for line in lines)
+    return "\n".join([*lines, f"target on {1 + len(scenes)} benchmark(s): {'reached' if reached else 'not reached'}"])
+
+
+def _verdict_on(rows: list[dict], prefix: str, where: str) -> str:
+    l1, interval = f"{prefix}l1_cm", (f"{prefix}interval_cm" if prefix else "l1_interval_cm")
     mine = next(r for r in rows if r["aperture"] == "mask")
-    others = [r for r in rows if r["aperture"] != "mask" and r["l1_cm"] != ""]
-    best = min(others, key=lambda r: r["l1_cm"])
-    low, high = (float(v) for v in mine["l1_interval_cm"].strip("[]").split(","))
-    b_low, b_high = (float(v) for v in best["l1_interval_cm"].strip("[]").split(","))
-    gain = 100 * (1 - mine["l1_cm"] / best["l1_cm"])
+    others = [r for r in rows if r["aperture"] != "mask" and r.get(l1, "") != ""]
+    best = min(others, key=lambda r: r[l1])
+    low, high = (float(v) for v in mine[interval].strip("[]").split(","))
+    b_low, b_high = (float(v) for v in best[interval].strip("[]").split(","))
+    gain = 100 * (1 - mine[l1] / best[l1])
     separated = high < b_low
-    return (f"designed mask: L1 {mine['l1_cm']:.1f} cm [{low:.1f}, {high:.1f}] against {best['aperture']}, the best "
-            f"of the six, {best['l1_cm']:.1f} cm [{b_low:.1f}, {b_high:.1f}]: {gain:+.0f} % "
+    return (f"designed mask on {where}: L1 {mine[l1]:.1f} cm [{low:.1f}, {high:.1f}] against {best['aperture']}, "
+            f"the best of the six, {best[l1]:.1f} cm [{b_low:.1f}, {b_high:.1f}]: {gain:+.0f} % "
             f"({'intervals do not overlap' if separated else 'intervals overlap'}); target (>= 10 % lower, "
             f"non-overlapping): {'reached' if gain >= 10 and separated else 'not reached'}")

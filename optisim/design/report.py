@@ -144,34 +144,56 @@ def criteria_figure(results: list[dict], out: Path) -> Path:
     return path
 
 
-def separation(results: list[dict]) -> dict[float, dict]:
-    """Per focus distance, the paired comparisons of its configurations' learned errors:
-    ``{"ranks": {aperture: rank}, "comparisons": [...], "sentence": str}``."""
+def scene_learned(result: dict, scene: str | None) -> dict:
+    """A configuration's learned error on the box (``scene`` None) or on a further scene."""
+    learned = result.get("learned") or {}
+    return learned if scene is None else (learned.get("scenes") or {}).get(scene, {})
+
+
+def scene_names(results: list[dict]) -> list[str]:
+    """The further scenes the configurations were evaluated on, in order."""
+    return list(dict.fromkeys(name for r in results for name in (r.get("learned") or {}).get("scenes") or {}))
+
+
+def separation(results: list[dict], scene: str | None = None) -> dict[float, dict]:
+    """Per focus distance, the paired comparisons of its configurations' learned errors on
+    the box (or on ``scene``): ``{"ranks": {aperture: rank}, "comparisons": [...], "sentence": str}``."""
     from .stats import compare_all, ranks, separation_sentence
 
     out = {}
+    where = "" if scene is None else f" on {scene}"
     for focus in sorted({r["focus_distance"] for r in results}):
-        errors = {r["aperture"]: np.asarray(r["learned"]["errors_m"]) for r in results
-                  if r["focus_distance"] == focus and (r.get("learned") or {}).get("errors_m")}
+        errors = {r["aperture"]: np.asarray(scene_learned(r, scene)["errors_m"]) for r in results
+                  if r["focus_distance"] == focus and scene_learned(r, scene).get("errors_m")}
         shapes = {e.shape for e in errors.values()}
         if len(shapes) > 1:  # configurations computed with other settings cannot pair
-            raise ValueError(f"Z_f = {focus:g} m: learned errors of different shapes {sorted(shapes)}")
+            raise ValueError(f"Z_f = {focus:g} m{where}: learned errors of different shapes {sorted(shapes)}")
         comparisons = compare_all(errors)
         out[focus] = {"ranks": ranks(errors, comparisons), "comparisons": comparisons,
-                      "sentence": f"At Z_f = {focus:g} m: " + separation_sentence(comparisons)}
+                      "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)}
     return out
+
+
+def _interval(learned: dict) -> str:
+    return f"[{100 * learned['l1_low_m']:.1f}, {100 * learned['l1_high_m']:.1f}]" if "l1_low_m" in learned else ""
 
 
 def summary_rows(results: list[dict], separated: dict[float, dict] | None = None) -> list[dict]:
     """One row per configuration, ranked within its focus distance by the learned L1 where
     the paired test separates configurations (ties share a rank), then by discriminability."""
     separated = separation(results) if separated is None else separated
+    by_scene = {name: separation(results, name) for name in scene_names(results)}
     rows = []
     for r in results:
         learned = r.get("learned") or {}
         ranks = separated.get(r["focus_distance"], {}).get("ranks", {})
-        interval = (f"[{100 * learned['l1_low_m']:.1f}, {100 * learned['l1_high_m']:.1f}]"
-                    if "l1_low_m" in learned else "")
+        interval = _interval(learned)
+        scenes = {}
+        for name, sep in by_scene.items():
+            there = scene_learned(r, name)
+            scenes[f"{name}_l1_cm"] = round(100 * there["l1_m"], 2) if "l1_m" in there else ""
+            scenes[f"{name}_interval_cm"] = _interval(there)
+            scenes[f"{name}_rank"] = sep.get(r["focus_distance"], {}).get("ranks", {}).get(r["aperture"], "")
         rows.append({
             "rank": ranks.get(r["aperture"], ""),
             "aperture": r["aperture"],
@@ -188,6 +210,7 @@ def summary_rows(results: list[dict], separated: dict[float, dict] | None = None
             "light_f_number": round(r["light_f_number"], 2),
             "front_back": "yes" if r.get("tells_front_from_back", True) else "no",
             "printable": r["printable"],
+            **scenes,
         })
 
     def order(row: dict) -> tuple:
@@ -218,10 +241,17 @@ COLUMNS = [("rank", "rank at Z_f"), ("aperture", "aperture"), ("focus_m", "Z_f (
            ("printable", "printable")]
 
 
-def _markdown_table(rows: list[dict]) -> str:
-    head = "| " + " | ".join(title for _, title in COLUMNS) + " |"
-    rule = "|" + "---|" * len(COLUMNS)
-    body = ["| " + " | ".join(str(row[k]) for k, _ in COLUMNS) + " |" for row in rows]
+def columns_for(results: list[dict]) -> list[tuple[str, str]]:
+    """The table's columns: :data:`COLUMNS`, then L1, interval and rank on each further scene."""
+    extra = [(f"{name}{key}", f"{name} {title}") for name in scene_names(results)
+             for key, title in (("_l1_cm", "L1 (cm)"), ("_interval_cm", "95 % interval (cm)"), ("_rank", "rank"))]
+    return [*COLUMNS, *extra]
+
+
+def _markdown_table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
+    head = "| " + " | ".join(title for _, title in columns) + " |"
+    rule = "|" + "---|" * len(columns)
+    body = ["| " + " | ".join(str(row[k]) for k, _ in columns) + " |" for row in rows]
     return "\n".join([head, rule, *body])
 
 
@@ -266,27 +296,30 @@ def write_report(results: list[dict], out: Path, title: str = "Aperture benchmar
     figures.extend((p.stem.replace("_", " "), p) for p in extra_figures)
     separated = separation(results)
     rows = summary_rows(results, separated)
+    columns = columns_for(results)
     with atomic_path(out / "results.csv") as tmp:
         with open(tmp, "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=[k for k, _ in COLUMNS])
+            writer = csv.DictWriter(fh, fieldnames=[k for k, _ in columns])
             writer.writeheader()
-            writer.writerows({k: row[k] for k, _ in COLUMNS} for row in rows)
+            writer.writerows({k: row[k] for k, _ in columns} for row in rows)
     write_json(out / "results.json", [{k: v for k, v in r.items() if not k.startswith("_")} for r in results])
     best = best_rows(rows)[0]
     headline = best_sentence(rows)
     source = next(r["aperture_source"] for r in results if r["aperture"] == best["aperture"])
     export = f"optisim aperture export {source} --out {best['aperture']}.stl"
     statements = [v["sentence"] for v in separated.values() if v["comparisons"]]
+    statements += [v["sentence"] for name in scene_names(results)
+                   for v in separation(results, name).values() if v["comparisons"]]
     statements += symmetry_notes(results)
     lines = [f"# {title}", "", *notes, "", f"**{headline}** To print it: `{export}`", "", "## Ranking", "",
-             _markdown_table(rows), "", *[f"{t}\n" for t in statements]]
+             _markdown_table(rows, columns), "", *[f"{t}\n" for t in statements]]
     for caption, path in figures:
         lines += [f"## {caption}", "", f"![{caption}]({path.name})", ""]
     with atomic_path(out / "report.md") as tmp:
         tmp.write_text("\n".join(lines))
     table = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(str(row[k]))}</td>" for k, _ in COLUMNS) + "</tr>" for row in rows)
-    head = "".join(f"<th>{html.escape(t)}</th>" for _, t in COLUMNS)
+        "<tr>" + "".join(f"<td>{html.escape(str(row[k]))}</td>" for k, _ in columns) + "</tr>" for row in rows)
+    head = "".join(f"<th>{html.escape(t)}</th>" for _, t in columns)
     sections = "".join(f"<h2>{html.escape(c)}</h2>{_embed(p)}" for c, p in figures)
     notes_html = "".join(f"<p>{html.escape(n)}</p>" for n in notes)
     statements_html = "".join(f"<p>{html.escape(t)}</p>" for t in statements)

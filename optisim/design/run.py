@@ -47,6 +47,20 @@ SMALL_SET_LAYOUTS = ("layout.depth_max=2.8", 'layout.depth_prior="inverse"', *FE
 
 
 @dataclasses.dataclass(frozen=True)
+class BenchScene:
+    """A further rendered benchmark every trained network is evaluated on, beside the box."""
+
+    recipe: str
+    """Dataset recipe of rendered samples (aperture and focus are set per configuration)."""
+    sets: tuple[str, ...] = ()
+    """Overrides of the recipe."""
+
+
+#: The zero-shot evaluation sets beyond the box: random clutter and the edges arrangement.
+ZERO_SHOT_SCENES = (BenchScene("clutter_eval"), BenchScene("edges_eval"))
+
+
+@dataclasses.dataclass(frozen=True)
 class BenchSettings:
     """What the benchmark computes for every configuration."""
 
@@ -70,6 +84,9 @@ class BenchSettings:
     """Rendered benchmark recipe."""
     eval_sets: tuple[str, ...] = ()
     """Overrides of the benchmark recipe."""
+    scenes: tuple[BenchScene, ...] = ZERO_SHOT_SCENES
+    """Further rendered benchmarks, each reported with its own intervals and paired tests
+    (the ranking is the box's, the paper's benchmark)."""
     seeds: int = 3
     """Training seeds per configuration (weights and sample order): the spread they
     cause is part of every interval."""
@@ -84,18 +101,21 @@ class BenchSettings:
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
                                "bank.phases=2", *SMALL_SET_LAYOUTS),
                    train_config="quick", train_config_sets=("epochs=8", "bn_batches=2"),
-                   eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"))
+                   eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"), scenes=())
 
     @classmethod
     def medium(cls) -> BenchSettings:
         """The CPU settings that tell masks apart at one focus distance: four times the
-        quick training set, a denser bank, 12 epochs and every box distance once; the six
-        masks at one focus in about 25 minutes on 2 cores (README)."""
+        quick training set, a denser bank, 12 epochs, every box distance once and half of
+        the clutter and edges sets; the six masks at one focus in about 30 minutes on 2
+        cores (README)."""
         quick = cls.quick()
         return dataclasses.replace(
             quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
                                "bank.phases=4", *SMALL_SET_LAYOUTS),
-            train_config_sets=("epochs=12", "bn_batches=4"), eval_sets=("samples=21", "shard_size=7"))
+            train_config_sets=("epochs=12", "bn_batches=4"), eval_sets=("samples=21", "shard_size=7"),
+            scenes=(BenchScene("clutter_eval", ("samples=16", "shard_size=8")),
+                    BenchScene("edges_eval", ("samples=12", "shard_size=6"))))
 
     @classmethod
     def tiny(cls) -> BenchSettings:
@@ -104,7 +124,8 @@ class BenchSettings:
                    train_sets=("augment.flip_horizontal=0.0", "samples=8", "shard_size=8", "bank.depth_count=3",
                                "bank.phases=1", "bank.sharp_spp=2", *SMALL_SET_LAYOUTS),
                    train_config="quick", train_config_sets=("epochs=1", "bn_batches=1"),
-                   eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]"))
+                   eval_sets=("samples=2", "shard_size=2", "scenes.distances=[0.8,1.6]"),
+                   scenes=(BenchScene("clutter_eval", ("samples=2", "shard_size=2")),))
 
 
 def config_name(aperture_name: str, focus: float) -> str:
@@ -176,10 +197,33 @@ def remove_partial_run(run_dir: Path) -> None:
     shutil.rmtree(run_dir)
 
 
+def trained_run(config, data: Path, run_dir: Path, progress: bool) -> Path:
+    """One seed's network: a run an earlier benchmark left in ``run_dir`` with this config on
+    this data is taken up (a finished one as it is, an interrupted one resumed); anything
+    else of ours there is removed and the seed trains afresh."""
+    from ..train.loop import can_resume, train_model
+
+    if can_resume(run_dir, config, data):
+        return train_model(config, data, run_dir, resume=True, progress=progress)
+    remove_partial_run(run_dir)
+    return train_model(config, data, run_dir, progress=progress)
+
+
+def errors_summary(errors: np.ndarray, metrics: dict) -> dict:
+    """The L1 of ``errors[seed, sample]`` with its 95 % interval, and the table itself."""
+    from .stats import bootstrap_interval
+
+    interval = bootstrap_interval(errors)
+    return {"l1_m": interval.mean, "l1_low_m": interval.low, "l1_high_m": interval.high,
+            "l1_pct_of_range": 100 * interval.mean / metrics["depth_range_m"], "errors_m": errors.tolist(),
+            "baseline_l1_m": metrics["baseline_l1_m"]}
+
+
 def learned_error(settings: BenchSettings, aperture_source: str, focus: float, work: Path, executor=None,
                   progress: bool = False) -> dict:
     """Train on composed planar-wall data of this configuration, once per training seed;
-    the error of every seed on every sample of the rendered box benchmark.
+    the error of every seed on every sample of the rendered box benchmark, and of each of
+    the settings' further scenes (``scenes``, by recipe name).
 
     Datasets are built by ``executor`` (this process when None). ``l1_m`` is the mean
     over seeds and samples (each sample weighs the same, whatever its box's size).
@@ -189,39 +233,47 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     from ..factory.recipe import load_recipe
     from ..train.config import load_train_config
     from ..train.evaluate import evaluate
-    from ..train.loop import train_model
-    from .stats import bootstrap_interval
 
     lens = settings.camera.lens
     common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
               f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
     quiet = {"progress": progress, "log": (print if progress else lambda s: None)}
+    scenes = []
     with (executor or LocalExecutor(1)) as pool:
         train_recipe = load_recipe(settings.train_recipe, [*common, *settings.train_sets])
         build_dataset(train_recipe, work / "train", pool, resume=True, **quiet)
         eval_recipe = load_recipe(settings.eval_recipe, [*common, *settings.eval_sets])
         build_dataset(eval_recipe, work / "benchmark", pool, resume=True, **quiet)
+        for scene in settings.scenes:
+            recipe = load_recipe(scene.recipe, [*common, *scene.sets])
+            build_dataset(recipe, work / f"scene_{recipe.name}", pool, resume=True, **quiet)
+            scenes.append(recipe.name)
     errors, tables, first = [], [], None
+    scene_errors: dict[str, list] = {name: [] for name in scenes}
+    scene_first: dict[str, dict] = {}
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
-        run_dir = work / run_name(seed)
-        remove_partial_run(run_dir)
-        run = train_model(config, work / "train", run_dir, progress=progress)
+        run = trained_run(config, work / "train", work / run_name(seed), progress)
         # figures for the first seed only: the report shows one
         metrics = evaluate(run, work / "benchmark", work / ("eval" if seed == 0 else f"eval_seed{seed}"),
                            plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
-        errors.append([np.nan if e is None else e for e in metrics["by_sample_l1_m"]])
-    errors = np.asarray(errors, dtype=np.float64)
-    interval = bootstrap_interval(errors)
+        errors.append(_sample_errors(metrics))
+        for name in scenes:
+            m = evaluate(run, work / f"scene_{name}", work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
+            scene_first.setdefault(name, m)
+            scene_errors[name].append(_sample_errors(m))
     by_distance = [{**row, "l1_m": float(np.mean([t[i]["l1_m"] for t in tables])),
                     "l1_by_seed_m": [t[i]["l1_m"] for t in tables]} for i, row in enumerate(tables[0])]
-    return {"l1_m": interval.mean, "l1_low_m": interval.low, "l1_high_m": interval.high,
-            "l1_pct_of_range": 100 * interval.mean / first["depth_range_m"],
-            "seeds": settings.seeds, "errors_m": errors.tolist(),
-            "baseline_l1_m": first["baseline_l1_m"], "by_object_distance": by_distance,
-            "by_depth": first["by_depth"]}
+    return {**errors_summary(np.asarray(errors, dtype=np.float64), first), "seeds": settings.seeds,
+            "by_object_distance": by_distance, "by_depth": first["by_depth"],
+            "scenes": {name: errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name])
+                       for name in scenes}}
+
+
+def _sample_errors(metrics: dict) -> list[float]:
+    return [np.nan if e is None else e for e in metrics["by_sample_l1_m"]]
 
 
 def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_dir: str, executor=None,

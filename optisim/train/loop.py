@@ -198,6 +198,21 @@ def _check_resumable(out_dir: Path, config: TrainConfig, train_record: dict[str,
     return record
 
 
+def can_resume(out_dir: str | Path, config: TrainConfig, data_dir: str | Path) -> bool:
+    """Whether ``out_dir`` holds a run of ``config`` on the dataset ``data_dir`` that
+    ``train_model(..., resume=True)`` continues (the checks it makes); a finished one
+    returns at once."""
+    out_dir = Path(out_dir)
+    if not all((out_dir / name).is_file() for name in (CHECKPOINT, RUN, CONFIG)):
+        return False
+    try:
+        record = read_json(out_dir / RUN)
+        same_data = record["train_data"]["manifest_sha256"] == manifest_sha256(data_dir)
+        return same_data and not differences(read_json(out_dir / CONFIG), to_dict(config))
+    except (OptisimError, OSError, KeyError, TypeError):
+        return False
+
+
 def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, *, val_dir: str | Path | None = None,
                 resume: bool = False, device: str | None = None, progress: bool = True) -> Path:
     """Train a :class:`DepthNet` on a dataset directory; returns the run directory.

@@ -64,11 +64,66 @@ def test_report_holds_every_configuration(bench):
     assert all(r["learned"]["by_object_distance"] for r in results)
     assert all(np.asarray(r["learned"]["errors_m"]).shape == (2, 2) for r in results)  # seeds x samples
     assert "At Z_f = 0.5 m:" in md and ("Separated at 95 %" in md or "Cannot be separated" in md)
+    # the further scene: its own L1, interval and rank per configuration, and its own tests
+    for row in rows:
+        low, high = (float(v) for v in row["clutter_eval_interval_cm"].strip("[]").split(","))
+        assert low <= float(row["clutter_eval_l1_cm"]) <= high and int(row["clutter_eval_rank"]) >= 1
+    assert all(np.asarray(r["learned"]["scenes"]["clutter_eval"]["errors_m"]).shape == (2, 2) for r in results)
+    assert "At Z_f = 0.75 m on clutter_eval:" in md
     # the winner went straight to a printable STL
     import trimesh
 
     mesh = trimesh.load(out / "winner.stl")
     assert mesh.is_watertight and mesh.volume > 0
+
+
+@pytest.mark.slow
+def test_every_mask_sees_the_same_scenes(bench):
+    """Paired tests need the same scenes through every mask: the box and the clutter
+    samples' depth maps are the same whatever the aperture."""
+    from optisim.factory.dataset import EventDepthDataset
+
+    configs = bench[0] / "configs"
+    for folder in ("benchmark", "scene_clutter_eval"):
+        a, b = (EventDepthDataset(configs / name / folder) for name in ("w_zf0.50", "vee_zf0.50"))
+        assert len(a) == len(b) == 2
+        for i in range(len(a)):
+            assert np.array_equal(a[i]["depth"], b[i]["depth"]) and a[i]["depth"].std() > 0
+        assert not np.array_equal(a[0]["event_frame"], b[0]["event_frame"])  # through different masks
+
+
+@pytest.mark.slow
+def test_a_rerun_with_another_scene_reuses_the_trained_networks(bench, monkeypatch, tmp_path):
+    """A configuration recomputed for a new scene takes up its finished training runs
+    instead of training them again, and adds the scene's errors."""
+    import dataclasses
+
+    import optisim.train.loop as loop
+    from optisim.design.run import BenchScene, BenchSettings, run_benchmark
+    from optisim.factory.executors import LocalExecutor
+
+    from optisim.train.config import load_train_config
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    config = load_train_config("quick", [*BenchSettings.tiny().train_config_sets, "seed=0"])
+    assert loop.can_resume(work / "run", config, work / "train")
+    assert not loop.can_resume(work / "run", dataclasses.replace(config, epochs=2), work / "train")
+    assert not loop.can_resume(work / "run", config, work / "benchmark")  # another dataset
+    checkpoints = sorted((out / "configs" / "w_zf0.50").glob("run*/checkpoint.safetensors"))
+    assert len(checkpoints) == 2
+    before = [p.stat().st_mtime_ns for p in checkpoints]
+    calls = []
+    real = loop.train_model
+    monkeypatch.setattr(loop, "train_model", lambda *a, **k: calls.append(k.get("resume")) or real(*a, **k))
+    settings = dataclasses.replace(BenchSettings.tiny(), scenes=(BenchScene("edges_eval", ("samples=2", "shard_size=2")),))
+    with LocalExecutor(1) as pool:
+        (result,) = run_benchmark(settings, ["w"], [0.5], out, pool, progress=False)
+    assert calls == [True, True]
+    assert [p.stat().st_mtime_ns for p in checkpoints] == before
+    assert np.asarray(result["learned"]["scenes"]["edges_eval"]["errors_m"]).shape == (2, 2)
+    assert list(result["learned"]["scenes"]) == ["edges_eval"]
 
 
 @pytest.mark.slow
@@ -198,6 +253,11 @@ def test_the_medium_settings_are_the_quick_ones_scaled_up_and_every_box_distance
     box = load_recipe(medium.eval_recipe, list(medium.eval_sets))
     assert box.samples == len(box.scenes.distances) == len(set(box.scenes.distances))
     assert medium.seeds == quick.seeds == 2
+    # and the zero-shot scenes beyond the box, half of each set (the quick run has no time for them)
+    full = {s.recipe: load_recipe(s.recipe).samples for s in BenchSettings().scenes}
+    assert list(full) == ["clutter_eval", "edges_eval"] and quick.scenes == ()
+    for scene in medium.scenes:
+        assert load_recipe(scene.recipe, list(scene.sets)).samples == full[scene.recipe] // 2
 
 
 def test_bench_size_flags_exclude_each_other(cli):

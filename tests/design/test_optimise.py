@@ -92,10 +92,21 @@ def test_the_verdict_needs_ten_percent_and_separate_intervals():
         return {"aperture": name, "l1_cm": l1, "l1_interval_cm": f"[{low}, {high}]"}
 
     six = [row("w", 12.0, 11.5, 13.0), row("zhou1", 13.0, 12.0, 14.0), row("pinhole", 30.0, 25.0, 35.0)]
-    assert verdict([row("mask", 10.0, 9.0, 11.0), *six]).endswith("reached")
+    assert verdict([row("mask", 10.0, 9.0, 11.0), *six]).endswith(": reached")
     assert "against w" in verdict([row("mask", 10.0, 9.0, 11.0), *six])
     assert verdict([row("mask", 10.0, 9.0, 11.6), *six]).endswith("not reached")  # intervals overlap
     assert verdict([row("mask", 11.5, 10.0, 11.2), *six]).endswith("not reached")  # only 4 % lower
+
+    def on_clutter(r, l1, low, high):
+        return {**r, "clutter_eval_l1_cm": l1, "clutter_eval_interval_cm": f"[{low}, {high}]"}
+
+    # better on the box is not enough: the target holds on every scene of the benchmark
+    clutter_six = [on_clutter(r, 15.0, 14.0, 16.0) for r in six]
+    lines = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 14.8, 13.0, 16.5), *clutter_six]).splitlines()
+    assert lines[0].endswith(": reached") and "on clutter_eval" in lines[1] and lines[1].endswith("not reached")
+    assert lines[-1] == "target on 2 benchmark(s): not reached"
+    both = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 12.0, 11.0, 13.0), *clutter_six])
+    assert both.splitlines()[-1] == "target on 2 benchmark(s): reached"
 
 
 def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
