@@ -9,12 +9,14 @@ For each configuration, :func:`run_config` computes
 3. the learned error: a composed planar-wall dataset for this configuration, the
    network trained on it with ``seeds`` training seeds, and the error of every seed on
    every sample of the box benchmark rendered end to end (``errors[seed, sample]``,
-   for the intervals and paired tests of :mod:`.stats`). The benchmark's scenes are the
-   same for every configuration (one recipe, one seed), so configurations pair sample
-   by sample.
+   for the intervals and paired tests of :mod:`.stats`), and on every sample of the
+   settings' further scenes (clutter, edges) likewise. The benchmark's scenes are the
+   same for every configuration (one recipe, one seed each), so configurations pair
+   sample by sample.
 
 Results are cached per configuration in ``OUT/configs/<aperture>_zf<focus>/result.json``
-under the hash of everything they depend on: a rerun computes only what changed.
+under the hash of everything they depend on: a rerun computes only what changed, and
+takes up the training runs and datasets already there that still fit.
 Configurations run in parallel through the factory's executors (one per worker; the
 stages inside a configuration run in that worker).
 """
