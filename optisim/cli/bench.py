@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="configurations computed in parallel (default: every core, %(default)s here)")
     a.add_argument("--seeds", type=int, default=None,
                    help="training seeds per configuration, for the 95 %% intervals and paired tests "
-                        "(default: 3; 2 with --quick and --tiny)")
+                        "(default: 3; 2 with --quick, --medium and --tiny)")
     a.add_argument("--executor", choices=["local", "ray"], default="local")
     a.add_argument("--address", default=None, help="Ray cluster address")
     a.add_argument("--camera", type=Path, default=None,

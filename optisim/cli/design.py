@@ -37,10 +37,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--no-bench", action="store_true", help="skip the benchmark beside the six masks")
     a.add_argument("--bench", choices=["quick", "medium"], default="quick",
                    help="settings of the benchmark beside the six masks: quick (the default, within the 30-minute "
-                        "CPU budget, tells no mask apart) or medium (tells masks apart, about 30 min more)")
+                        "CPU budget, tells no mask apart) or medium (tells masks apart: about 40 min on 2 cores, "
+                        "10 with the --bench-out of an earlier --medium run)")
     a.add_argument("--seeds", type=int, default=None, help="training seeds of the benchmark (its settings' default)")
     a.add_argument("--bench-out", type=Path, default=None,
-                   help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' "
+                   help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' (or --medium) "
                         "directory with the same settings reuses its six masks' results")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
