@@ -1,9 +1,9 @@
 """Minutes of ``optisim bench apertures --quick`` (or ``--medium``) end to end, as a user runs
 it: the command in a fresh process, every core, report written.
 
-Targets: ``--quick``, 6 apertures x 3 focus distances, at most 15 minutes on 2 CPU cores, the
-training seeds included (issues #12 and #16); ``--medium``, the six at one focus distance, about
-25 minutes (README). Prints each configuration's line as it finishes, the total, and the
+Target: ``--quick``, 6 apertures x 3 focus distances, at most 15 minutes on 2 CPU cores, the
+training seeds included (issues #12 and #16). ``--medium``, the six at one focus distance, has
+no target (README: 32.8 minutes). Prints each configuration's line as it finishes, the total, and the
 machine's load before and after (a loaded machine slows every figure). Cold: the banks are
 built in a fresh cache, as on a first run. ``--keep DIR`` keeps the benchmark folder (its
 report, and a cache that ``design aperture --bench-out DIR`` reuses); by default it is removed.
@@ -22,12 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGET_MIN = {"quick": 15, "medium": 25}
+SETTINGS = ("quick", "medium")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--settings", choices=sorted(TARGET_MIN), default="quick")
+    parser.add_argument("--settings", choices=SETTINGS, default="quick")
     parser.add_argument("--apertures", default="pinhole,open,zhou1,zhou2,levin,w")
     parser.add_argument("--focus", default=None, help="focus distances (default 0.25,0.5,0.75; 0.5 with medium)")
     parser.add_argument("--seeds", default=None, help="training seeds (the settings' default when omitted)")
@@ -50,9 +50,9 @@ def main() -> None:
         subprocess.run(cmd, check=True, env=env)
         wall = time.perf_counter() - start
     configs = len(args.apertures.split(",")) * len(focus.split(","))
+    target = "; target 15 min for 18 on 2 cores" if args.settings == "quick" else ""
     print(f"{configs} configurations in {wall / 60:.1f} min ({wall / configs:.0f} s each with {args.workers} "
-          f"workers); {args.settings} target {TARGET_MIN[args.settings]} min for the six masks "
-          f"at {'one focus' if args.settings == 'medium' else 'three focus distances'} on 2 cores")
+          f"workers){target}")
     print(f"load average before {load[0]:.1f}, after {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

@@ -109,8 +109,8 @@ class BenchSettings:
     def medium(cls) -> BenchSettings:
         """The CPU settings that tell masks apart at one focus distance: four times the
         quick training set, a denser bank, 12 epochs, every box distance once and half of
-        the clutter and edges sets; the six masks at one focus in about 30 minutes on 2
-        cores (README)."""
+        the clutter and edges sets; the six masks at one focus in 33 minutes on 2 cores
+        (README)."""
         quick = cls.quick()
         return dataclasses.replace(
             quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
