@@ -178,11 +178,13 @@ def _interval(learned: dict) -> str:
     return f"[{100 * learned['l1_low_m']:.1f}, {100 * learned['l1_high_m']:.1f}]" if "l1_low_m" in learned else ""
 
 
-def summary_rows(results: list[dict], separated: dict[float, dict] | None = None) -> list[dict]:
+def summary_rows(results: list[dict], separated: dict[float, dict] | None = None,
+                 by_scene: dict[str, dict[float, dict]] | None = None) -> list[dict]:
     """One row per configuration, ranked within its focus distance by the learned L1 where
-    the paired test separates configurations (ties share a rank), then by discriminability."""
+    the paired test separates configurations (ties share a rank), then by discriminability;
+    ``separated`` and ``by_scene`` are the box's and each further scene's :func:`separation`."""
     separated = separation(results) if separated is None else separated
-    by_scene = {name: separation(results, name) for name in scene_names(results)}
+    by_scene = {name: separation(results, name) for name in scene_names(results)} if by_scene is None else by_scene
     rows = []
     for r in results:
         learned = r.get("learned") or {}
@@ -295,7 +297,8 @@ def write_report(results: list[dict], out: Path, title: str = "Aperture benchmar
     figures.append(("Analytic criteria", criteria_figure(results, out)))
     figures.extend((p.stem.replace("_", " "), p) for p in extra_figures)
     separated = separation(results)
-    rows = summary_rows(results, separated)
+    by_scene = {name: separation(results, name) for name in scene_names(results)}
+    rows = summary_rows(results, separated, by_scene)
     columns = columns_for(results)
     with atomic_path(out / "results.csv") as tmp:
         with open(tmp, "w", newline="") as fh:
@@ -308,8 +311,7 @@ def write_report(results: list[dict], out: Path, title: str = "Aperture benchmar
     source = next(r["aperture_source"] for r in results if r["aperture"] == best["aperture"])
     export = f"optisim aperture export {source} --out {best['aperture']}.stl"
     statements = [v["sentence"] for v in separated.values() if v["comparisons"]]
-    statements += [v["sentence"] for name in scene_names(results)
-                   for v in separation(results, name).values() if v["comparisons"]]
+    statements += [v["sentence"] for sep in by_scene.values() for v in sep.values() if v["comparisons"]]
     statements += symmetry_notes(results)
     lines = [f"# {title}", "", *notes, "", f"**{headline}** To print it: `{export}`", "", "## Ranking", "",
              _markdown_table(rows, columns), "", *[f"{t}\n" for t in statements]]
