@@ -142,7 +142,7 @@ def run_design(args: argparse.Namespace) -> int:
           f"in {result.seconds / 60:.1f} min")
     if args.no_bench:
         return 0
-    from ..design.report import summary_rows, write_report
+    from ..design.report import scene_names, summary_rows, write_report
     from ..design.run import run_benchmark
     from ..factory.executors import make_executor
 
@@ -154,15 +154,14 @@ def run_design(args: argparse.Namespace) -> int:
     write_report(results, bench_out, title="Designed mask beside the six",
                  notes=[f"The designed mask ({settings.grid} x {settings.grid} grid, from {settings.init}) and the "
                         f"six of the paper at Z_f = {settings.focus:g} m, {bench.seeds} training seeds each."])
-    print(verdict(summary_rows(results)))
+    print(verdict(summary_rows(results), scene_names(results)))
     print(f"report: {bench_out / 'report.html'}")
     return 0
 
 
-def verdict(rows: list[dict]) -> str:
+def verdict(rows: list[dict], scenes: list[str] = ()) -> str:
     """The designed mask against the best of the six, in the target's terms: on the box and
-    on every further scene of the benchmark, one line each."""
-    scenes = sorted({k[:-len("_l1_cm")] for row in rows for k in row if k.endswith("_l1_cm") and k != "l1_cm"})
+    on every further scene of the benchmark (``scenes``, by name), one line each."""
     lines = [_verdict_on(rows, "", "box"), *(_verdict_on(rows, f"{name}_", name) for name in scenes)]
     reached = all(line.endswith(": reached") for line in lines)
     return "\n".join([*lines, f"target on {1 + len(scenes)} benchmark(s): {'reached' if reached else 'not reached'}"])

@@ -88,8 +88,8 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
 def test_the_verdict_needs_ten_percent_and_separate_intervals():
     from optisim.cli.design import verdict
 
-    def row(name, l1, low, high):
-        return {"aperture": name, "l1_cm": l1, "l1_interval_cm": f"[{low}, {high}]"}
+    def row(name, l1, low, high):  # as summary_rows writes them, the mean depth's L1 beside
+        return {"aperture": name, "l1_cm": l1, "l1_interval_cm": f"[{low}, {high}]", "baseline_l1_cm": 50.0}
 
     six = [row("w", 12.0, 11.5, 13.0), row("zhou1", 13.0, 12.0, 14.0), row("pinhole", 30.0, 25.0, 35.0)]
     assert verdict([row("mask", 10.0, 9.0, 11.0), *six]).endswith(": reached")
@@ -102,10 +102,11 @@ def test_the_verdict_needs_ten_percent_and_separate_intervals():
 
     # better on the box is not enough: the target holds on every scene of the benchmark
     clutter_six = [on_clutter(r, 15.0, 14.0, 16.0) for r in six]
-    lines = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 14.8, 13.0, 16.5), *clutter_six]).splitlines()
+    lines = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 14.8, 13.0, 16.5), *clutter_six],
+                    ["clutter_eval"]).splitlines()
     assert lines[0].endswith(": reached") and "on clutter_eval" in lines[1] and lines[1].endswith("not reached")
     assert lines[-1] == "target on 2 benchmark(s): not reached"
-    both = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 12.0, 11.0, 13.0), *clutter_six])
+    both = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 12.0, 11.0, 13.0), *clutter_six], ["clutter_eval"])
     assert both.splitlines()[-1] == "target on 2 benchmark(s): reached"
 
 
