@@ -168,7 +168,7 @@ def verdict(rows: list[dict], scenes: list[str] = ()) -> str:
 
 
 def _verdict_on(rows: list[dict], prefix: str, where: str) -> str:
-    l1, interval = f"{prefix}l1_cm", (f"{prefix}interval_cm" if prefix else "l1_interval_cm")
+    l1, interval = f"{prefix}l1_cm", f"{prefix}l1_interval_cm"
     mine = next(r for r in rows if r["aperture"] == "mask")
     others = [r for r in rows if r["aperture"] != "mask" and r.get(l1, "") != ""]
     best = min(others, key=lambda r: r[l1])

@@ -194,7 +194,7 @@ def summary_rows(results: list[dict], separated: dict[float, dict] | None = None
         for name, sep in by_scene.items():
             there = scene_learned(r, name)
             scenes[f"{name}_l1_cm"] = round(100 * there["l1_m"], 2) if "l1_m" in there else ""
-            scenes[f"{name}_interval_cm"] = _interval(there)
+            scenes[f"{name}_l1_interval_cm"] = _interval(there)
             scenes[f"{name}_rank"] = sep.get(r["focus_distance"], {}).get("ranks", {}).get(r["aperture"], "")
         rows.append({
             "rank": ranks.get(r["aperture"], ""),
@@ -246,7 +246,7 @@ COLUMNS = [("rank", "rank at Z_f"), ("aperture", "aperture"), ("focus_m", "Z_f (
 def columns_for(results: list[dict]) -> list[tuple[str, str]]:
     """The table's columns: :data:`COLUMNS`, then L1, interval and rank on each further scene."""
     extra = [(f"{name}{key}", f"{name} {title}") for name in scene_names(results)
-             for key, title in (("_l1_cm", "L1 (cm)"), ("_interval_cm", "95 % interval (cm)"), ("_rank", "rank"))]
+             for key, title in (("_l1_cm", "L1 (cm)"), ("_l1_interval_cm", "95 % interval (cm)"), ("_rank", "rank"))]
     return [*COLUMNS, *extra]
 
 

@@ -66,7 +66,7 @@ def test_report_holds_every_configuration(bench):
     assert "At Z_f = 0.5 m:" in md and ("Separated at 95 %" in md or "Cannot be separated" in md)
     # the further scene: its own L1, interval and rank per configuration, and its own tests
     for row in rows:
-        low, high = (float(v) for v in row["clutter_eval_interval_cm"].strip("[]").split(","))
+        low, high = (float(v) for v in row["clutter_eval_l1_interval_cm"].strip("[]").split(","))
         assert low <= float(row["clutter_eval_l1_cm"]) <= high and int(row["clutter_eval_rank"]) >= 1
     assert all(np.asarray(r["learned"]["scenes"]["clutter_eval"]["errors_m"]).shape == (2, 2) for r in results)
     assert "At Z_f = 0.75 m on clutter_eval:" in md

@@ -98,7 +98,7 @@ def test_the_verdict_needs_ten_percent_and_separate_intervals():
     assert verdict([row("mask", 11.5, 10.0, 11.2), *six]).endswith("not reached")  # only 4 % lower
 
     def on_clutter(r, l1, low, high):
-        return {**r, "clutter_eval_l1_cm": l1, "clutter_eval_interval_cm": f"[{low}, {high}]"}
+        return {**r, "clutter_eval_l1_cm": l1, "clutter_eval_l1_interval_cm": f"[{low}, {high}]"}
 
     # better on the box is not enough: the target holds on every scene of the benchmark
     clutter_six = [on_clutter(r, 15.0, 14.0, 16.0) for r in six]
