@@ -77,6 +77,10 @@ class DesignSettings:
     """Adam learning rate of the network."""
     lr_mask: float = 0.05
     """Adam learning rate of the mask logits."""
+    start_logit: float = 1.0
+    """Magnitude of the starting logits of open and opaque cells. Small enough for the
+    optimiser to flip a cell: from logits of 3.9 (transmission 0.02 / 0.98), 1600 steps
+    from the W changed one cell."""
     beta_max: float = 12.0
     """Final sharpness of the sigmoid binarisation."""
     hard_fraction: float = 0.25
@@ -128,10 +132,10 @@ def initial_grid(settings: DesignSettings, grid: int) -> np.ndarray:
     return start * allowed_cells(grid, settings.nozzle_mm)
 
 
-def to_logits(transmission: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Logits of a starting transmission, with a little noise so ties (and symmetry) break."""
-    t = np.clip(transmission, 0.02, 0.98)
-    return np.log(t / (1 - t)) + rng.normal(0, 0.1, t.shape)
+def to_logits(transmission: np.ndarray, magnitude: float, rng: np.random.Generator) -> np.ndarray:
+    """Logits of a starting transmission in [0, 1]: +-``magnitude`` for open and opaque
+    cells, linear between, with a little noise so ties (and symmetry) break."""
+    return magnitude * (2 * np.asarray(transmission, dtype=np.float64) - 1) + rng.normal(0, 0.1, np.shape(transmission))
 
 
 def corner_contacts(t: torch.Tensor) -> torch.Tensor:
@@ -334,7 +338,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     allowed_np = allowed_cells(grid, settings.nozzle_mm)
     allowed = torch.from_numpy(allowed_np.astype(np.float64))
     disc_cells = _disc_cells(grid)
-    logits = torch.tensor(to_logits(initial_grid(settings, grid), rng), requires_grad=True)
+    logits = torch.tensor(to_logits(initial_grid(settings, grid), settings.start_logit, rng), requires_grad=True)
     camera = camera_for(recipe)
     blur = max(float(optics_blur(camera, z)) for z in depths)
     size = 2 * int(math.ceil(blur / 2 + 4)) + 1
