@@ -156,9 +156,11 @@ def scene_names(results: list[dict]) -> list[str]:
 
 
 def separation(results: list[dict], scene: str | None = None) -> dict[float, dict]:
-    """Per focus distance, the paired comparisons of its configurations' learned errors on
-    the box (or on ``scene``): ``{"ranks": {aperture: rank}, "comparisons": [...], "sentence": str}``."""
-    from .stats import compare_all, ranks, separation_sentence
+    """Per focus distance, the intervals and paired comparisons of its configurations'
+    learned errors on the box (or on ``scene``), the training variance pooled over them:
+    ``{"intervals": {aperture: Interval}, "ranks": {aperture: rank}, "comparisons": [...],
+    "sentence": str}``."""
+    from .stats import compare_all, interval, method_sentence, pooled_seed_variance, ranks, separation_sentence
 
     out = {}
     where = "" if scene is None else f" on {scene}"
@@ -168,14 +170,41 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
         shapes = {e.shape for e in errors.values()}
         if len(shapes) > 1:  # configurations computed with other settings cannot pair
             raise ValueError(f"Z_f = {focus:g} m{where}: learned errors of different shapes {sorted(shapes)}")
-        comparisons = compare_all(errors)
-        out[focus] = {"ranks": ranks(errors, comparisons), "comparisons": comparisons,
-                      "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)}
+        pooled = pooled_seed_variance(errors)
+        comparisons = compare_all(errors, pooled)
+        out[focus] = {"intervals": {name: interval(e, pooled) for name, e in errors.items()},
+                      "ranks": ranks(errors, comparisons), "comparisons": comparisons,
+                      "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)
+                      + " " + method_sentence(pooled, len(errors))}
     return out
 
 
-def _interval(learned: dict) -> str:
-    return f"[{100 * learned['l1_low_m']:.1f}, {100 * learned['l1_high_m']:.1f}]" if "l1_low_m" in learned else ""
+def _ends(sep: dict[float, dict], result: dict) -> dict:
+    """``l1_low_m`` and ``l1_high_m`` of the result's interval in a :func:`separation`."""
+    iv = sep.get(result["focus_distance"], {}).get("intervals", {}).get(result["aperture"])
+    return {} if iv is None else {"l1_low_m": iv.low, "l1_high_m": iv.high}
+
+
+def _interval(sep: dict[float, dict], result: dict) -> str:
+    ends = _ends(sep, result)
+    return f"[{100 * ends['l1_low_m']:.1f}, {100 * ends['l1_high_m']:.1f}]" if ends else ""
+
+
+def with_intervals(results: list[dict], separated: dict[float, dict],
+                   by_scene: dict[str, dict[float, dict]]) -> list[dict]:
+    """The results as written to ``results.json``: each learned L1 (box and scenes) with the
+    ends of its 95 % interval, private keys dropped."""
+    out = []
+    for r in results:
+        r = {k: v for k, v in r.items() if not k.startswith("_")}
+        if r.get("learned"):
+            learned = {**r["learned"], **_ends(separated, r)}
+            if learned.get("scenes"):
+                learned["scenes"] = {name: {**there, **_ends(by_scene.get(name, {}), r)}
+                                     for name, there in learned["scenes"].items()}
+            r["learned"] = learned
+        out.append(r)
+    return out
 
 
 def summary_rows(results: list[dict], separated: dict[float, dict] | None = None,
@@ -189,12 +218,12 @@ def summary_rows(results: list[dict], separated: dict[float, dict] | None = None
     for r in results:
         learned = r.get("learned") or {}
         ranks = separated.get(r["focus_distance"], {}).get("ranks", {})
-        interval = _interval(learned)
+        interval = _interval(separated, r)
         scenes = {}
         for name, sep in by_scene.items():
             there = scene_learned(r, name)
             scenes[f"{name}_l1_cm"] = round(100 * there["l1_m"], 2) if "l1_m" in there else ""
-            scenes[f"{name}_l1_interval_cm"] = _interval(there)
+            scenes[f"{name}_l1_interval_cm"] = _interval(sep, r)
             scenes[f"{name}_rank"] = sep.get(r["focus_distance"], {}).get("ranks", {}).get(r["aperture"], "")
         rows.append({
             "rank": ranks.get(r["aperture"], ""),
@@ -305,7 +334,7 @@ def write_report(results: list[dict], out: Path, title: str = "Aperture benchmar
             writer = csv.DictWriter(fh, fieldnames=[k for k, _ in columns])
             writer.writeheader()
             writer.writerows({k: row[k] for k, _ in columns} for row in rows)
-    write_json(out / "results.json", [{k: v for k, v in r.items() if not k.startswith("_")} for r in results])
+    write_json(out / "results.json", with_intervals(results, separated, by_scene))
     best = best_rows(rows)[0]
     headline = best_sentence(rows)
     source = next(r["aperture_source"] for r in results if r["aperture"] == best["aperture"])

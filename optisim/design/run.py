@@ -212,12 +212,10 @@ def trained_run(config, data: Path, run_dir: Path, progress: bool) -> Path:
 
 
 def errors_summary(errors: np.ndarray, metrics: dict) -> dict:
-    """The L1 of ``errors[seed, sample]`` with its 95 % interval, and the table itself."""
-    from .stats import bootstrap_interval
-
-    interval = bootstrap_interval(errors)
-    return {"l1_m": interval.mean, "l1_low_m": interval.low, "l1_high_m": interval.high,
-            "l1_pct_of_range": 100 * interval.mean / metrics["depth_range_m"], "errors_m": errors.tolist(),
+    """The L1 of ``errors[seed, sample]`` and the table itself (the interval
+    needs every configuration's seeds: the report adds it)."""
+    return {"l1_m": float(errors.mean()),
+            "l1_pct_of_range": 100 * float(errors.mean()) / metrics["depth_range_m"], "errors_m": errors.tolist(),
             "baseline_l1_m": metrics["baseline_l1_m"]}
 
 
@@ -360,6 +358,6 @@ def progress_line(result: dict, elapsed: float) -> str:
         took = f"{result['seconds'].get('total', 0):.0f} s" + "".join(
             f", {k} {v:.0f} s" for k, v in result["seconds"].items() if k != "total")
     learned = result.get("learned")
-    l1 = (f"; L1 {100 * learned['l1_m']:.1f} cm [{100 * learned['l1_low_m']:.1f}, {100 * learned['l1_high_m']:.1f}]"
-          if learned and "l1_low_m" in learned else "")
+    l1 = (f"; L1 {100 * learned['l1_m']:.1f} cm (seeds "
+          + ", ".join(f"{100 * v:.1f}" for v in np.mean(learned["errors_m"], axis=1)) + ")" if learned else "")
     return f"{name}: {took}{l1} (elapsed {elapsed / 60:.1f} min)"

@@ -7,68 +7,130 @@ configuration of a benchmark is evaluated on the same scenes (the same recipe, s
 box distances, rendered through each mask), so two configurations are compared *paired*:
 seed by seed and sample by sample.
 
-Intervals are bootstrap percentile intervals resampling both sources of variation: the
-training seeds and the benchmark samples, each with replacement (a two-way bootstrap;
-Davison & Hinkley 1997, section 3.8). A difference is significant at 95 % when the paired
-bootstrap interval of the mean difference excludes zero.
+The mean over seeds and samples varies with the samples and with the training seed
+(weights and sample order). A seed's effect has two parts: one every mask shares (seed 0
+trained better than seed 1 for all seven masks on the box) and one of its own (how
+training reacts to this mask: two masks one cell apart, trained with the same seeds,
+differed by 4.9 cm on one scene). A paired difference cancels the shared part and keeps
+the other, which a mask's own two or three seeds cannot estimate: a bootstrap over two
+seeds sees three seed sets, and it called those two masks significantly different.
+
+So the seed effects are pooled over every configuration of the comparison, relative to
+each configuration's mean (training noise grows with the error), and split as in a
+two-way layout of configurations x seeds: the seeds' mean over configurations (the shared
+part, ``seeds - 1`` degrees of freedom) and the residual (the mask's own part,
+``(configurations - 1) x (seeds - 1)``). The samples' part comes from the seed-averaged
+errors (for a pair, of their differences) per sample. The interval is Student's t with
+Welch-Satterthwaite degrees of freedom on the sum of the parts (random effects; Searle,
+Casella & McCulloch 1992). It is slightly conservative: the shared estimate includes a
+share of the own part, and the seed x sample interaction is counted twice. A difference is
+significant at 95 % when its interval excludes zero.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 
 import numpy as np
-
-#: Bootstrap resamples: the 2.5 % and 97.5 % percentiles are stable to ~0.1 % of the mean.
-RESAMPLES = 4000
+from scipy import stats as sps
 
 
 @dataclasses.dataclass(frozen=True)
 class Interval:
-    """A mean and its 95 % bootstrap interval."""
+    """A mean and its 95 % interval."""
 
     mean: float
     """Mean over seeds and samples."""
     low: float
-    """2.5 % percentile of the bootstrap distribution of the mean."""
+    """Lower end of the 95 % interval."""
     high: float
-    """97.5 % percentile."""
+    """Upper end."""
 
     def excludes_zero(self) -> bool:
         return self.low > 0 or self.high < 0
 
 
-def _resampled_means(errors: np.ndarray, rng: np.random.Generator, resamples: int) -> np.ndarray:
-    """Means of ``errors[seed, sample]`` over ``resamples`` two-way bootstrap draws."""
-    seeds, samples = errors.shape
-    s = rng.integers(0, seeds, size=(resamples, seeds))
-    i = rng.integers(0, samples, size=(resamples, samples))
-    # mean over the drawn seeds of the mean over the drawn samples
-    picked = errors[s[:, :, None], i[:, None, :]]
-    return picked.mean(axis=(1, 2))
+@dataclasses.dataclass(frozen=True)
+class SeedVariance:
+    """Variances of a seed's effect on a configuration's mean, relative to the mean squared:
+    the part every configuration shares and the configuration's own, each with its degrees
+    of freedom (zero where it cannot be estimated: one seed, or one configuration's own)."""
+
+    shared: float
+    shared_dof: int
+    own: float
+    own_dof: int
 
 
-def bootstrap_interval(errors: np.ndarray, seed: int = 0, resamples: int = RESAMPLES) -> Interval:
-    """The mean of ``errors[seed, sample]`` with its 95 % two-way bootstrap interval.
+def per_seed(errors: np.ndarray) -> np.ndarray:
+    """Mean over samples for each seed of ``errors[seed, sample]``."""
+    return np.atleast_2d(np.asarray(errors, dtype=np.float64)).mean(axis=1)
+
+
+def pooled_seed_variance(errors: dict[str, np.ndarray] | list[np.ndarray]) -> SeedVariance:
+    """The seed effects of all configurations (same seeds), split into shared and own.
+
+    Example: seed 1 is 10 % worse than seed 0 for both, so nothing is their own:
+        >>> sv = pooled_seed_variance([np.array([[0.9], [1.1]]), np.array([[1.8], [2.2]])])
+        >>> round(sv.shared, 6), sv.shared_dof, round(sv.own, 6), sv.own_dof
+        (0.02, 1, 0.0, 1)
+    """
+    tables = list(errors.values() if isinstance(errors, dict) else errors)
+    means = np.stack([per_seed(e) for e in tables])  # (configurations, seeds)
+    configurations, seeds = means.shape
+    if seeds < 2:
+        return SeedVariance(0.0, 0, 0.0, 0)
+    relative = means / np.maximum(means.mean(axis=1, keepdims=True), 1e-12) - 1
+    shared = relative.mean(axis=0)
+    own = relative - shared
+    own_dof = (configurations - 1) * (seeds - 1)
+    return SeedVariance(float((shared**2).sum() / (seeds - 1)), seeds - 1,
+                        float((own**2).sum() / own_dof) if own_dof else 0.0, own_dof)
+
+
+def _t_interval(mean: float, terms: list[tuple[float, int]]) -> Interval:
+    """mean +- t * sqrt(sum of the variance terms), Welch-Satterthwaite degrees of freedom."""
+    terms = [(v, d) for v, d in terms if v > 0]  # a term is non-zero only where its dof are
+    total = sum(v for v, _ in terms)
+    if total <= 0:
+        return Interval(mean, mean, mean)
+    dof = total**2 / sum(v**2 / d for v, d in terms)
+    half = float(sps.t.ppf(0.975, dof)) * math.sqrt(total)
+    return Interval(mean, mean - half, mean + half)
+
+
+def _sample_term(table: np.ndarray) -> tuple[float, int]:
+    """Variance of the mean from the samples: var over samples of the seed-averaged errors / N."""
+    by_sample = table.mean(axis=0)
+    n = by_sample.size
+    return (float(by_sample.var(ddof=1)) / n, n - 1) if n > 1 else (0.0, 0)
+
+
+def interval(errors: np.ndarray, seed_variance: SeedVariance) -> Interval:
+    """The mean of ``errors[seed, sample]`` with its 95 % interval.
 
     Example:
-        >>> iv = bootstrap_interval(np.full((3, 5), 0.1))
+        >>> iv = interval(np.full((3, 5), 0.1), SeedVariance(0.0, 2, 0.0, 4))
         >>> round(iv.mean, 6), round(iv.low, 6), round(iv.high, 6)
         (0.1, 0.1, 0.1)
     """
-    errors = np.atleast_2d(np.asarray(errors, dtype=np.float64))
-    means = _resampled_means(errors, np.random.default_rng(seed), resamples)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return Interval(float(errors.mean()), float(low), float(high))
+    e = np.atleast_2d(np.asarray(errors, dtype=np.float64))
+    mean, seeds, sv = float(e.mean()), e.shape[0], seed_variance
+    return _t_interval(mean, [(sv.shared * mean**2 / seeds, sv.shared_dof),
+                              (sv.own * mean**2 / seeds, sv.own_dof), _sample_term(e)])
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray, seed: int = 0, resamples: int = RESAMPLES) -> Interval:
-    """Mean of ``a - b`` (same seeds, same samples) and its 95 % paired bootstrap interval."""
+def paired_difference(a: np.ndarray, b: np.ndarray, seed_variance: SeedVariance) -> Interval:
+    """Mean of ``a - b`` (same seeds, same samples) and its 95 % paired interval: the shared
+    seed effect cancels but for the two means' difference; both own effects remain."""
     a, b = (np.atleast_2d(np.asarray(x, dtype=np.float64)) for x in (a, b))
     if a.shape != b.shape:
         raise ValueError(f"paired errors need the same seeds and samples, got {a.shape} and {b.shape}")
-    return bootstrap_interval(a - b, seed, resamples)
+    ma, mb, seeds, sv = float(a.mean()), float(b.mean()), a.shape[0], seed_variance
+    return _t_interval(ma - mb, [(sv.shared * (ma - mb) ** 2 / seeds, sv.shared_dof),
+                                 (sv.own * (ma**2 + mb**2) / seeds, sv.own_dof), _sample_term(a - b)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,9 +146,11 @@ class Comparison:
         return self.difference.excludes_zero()
 
 
-def compare_all(errors: dict[str, np.ndarray], seed: int = 0) -> list[Comparison]:
-    """Every pair of configurations, in the order given."""
-    return [Comparison(a, b, paired_difference(errors[a], errors[b], seed))
+def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | None = None) -> list[Comparison]:
+    """Every pair of configurations, in the order given (seed variance pooled over all of them
+    unless given)."""
+    sv = pooled_seed_variance(errors) if seed_variance is None else seed_variance
+    return [Comparison(a, b, paired_difference(errors[a], errors[b], sv))
             for a, b in itertools.combinations(errors, 2)]
 
 
@@ -99,6 +163,18 @@ def ranks(errors: dict[str, np.ndarray], comparisons: list[Comparison]) -> dict[
             worse = c.first if c.difference.mean > 0 else c.second
             better[worse] += 1
     return {name: 1 + n for name, n in better.items()}
+
+
+def method_sentence(seed_variance: SeedVariance, configurations: int) -> str:
+    """How the intervals were made, in words (and what they leave out)."""
+    sv = seed_variance
+    if sv.shared_dof == 0:
+        return ("One training seed: the intervals hold the samples' variance only, not the training's; "
+                "run more seeds (--seeds) for intervals that do.")
+    return (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
+            f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
+            f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
+            f"({sv.own_dof}).")
 
 
 def separation_sentence(comparisons: list[Comparison], unit_scale: float = 100.0, unit: str = "cm") -> str:
@@ -118,7 +194,7 @@ def separation_sentence(comparisons: list[Comparison], unit_scale: float = 100.0
                         f"[{unit_scale * d.low:+.1f}, {unit_scale * d.high:+.1f}])")
     parts = []
     if separated:
-        parts.append("Separated at 95 % (paired bootstrap over seeds and samples): " + "; ".join(separated) + ".")
+        parts.append("Separated at 95 % (paired over seeds and samples): " + "; ".join(separated) + ".")
     if tied:
         parts.append("Cannot be separated (the interval of the difference contains zero, so they share a rank): "
                      + "; ".join(tied) + ".")

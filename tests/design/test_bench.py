@@ -64,6 +64,14 @@ def test_report_holds_every_configuration(bench):
     assert all(r["learned"]["by_object_distance"] for r in results)
     assert all(np.asarray(r["learned"]["errors_m"]).shape == (2, 2) for r in results)  # seeds x samples
     assert "At Z_f = 0.5 m:" in md and ("Separated at 95 %" in md or "Cannot be separated" in md)
+    assert "the seeds' effects pooled over 2 configuration(s)" in md
+    # results.json holds the report's intervals, the box's and each scene's
+    by_key = {(r["aperture"], r["focus_distance"]): r["learned"] for r in results}
+    for row in rows:
+        learned = by_key[row["aperture"], float(row["focus_m"])]
+        for there, column in ((learned, "l1_interval_cm"), (learned["scenes"]["clutter_eval"],
+                                                            "clutter_eval_l1_interval_cm")):
+            assert row[column] == f"[{100 * there['l1_low_m']:.1f}, {100 * there['l1_high_m']:.1f}]"
     # the further scene: its own L1, interval and rank per configuration, and its own tests
     for row in rows:
         low, high = (float(v) for v in row["clutter_eval_l1_interval_cm"].strip("[]").split(","))

@@ -1,42 +1,78 @@
-"""Intervals, paired differences and the ranking that ranks only what is separated."""
+"""Intervals, paired differences and the ranking that ranks only what is separated,
+checked against simulated benchmarks whose true errors are known."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from optisim.design import stats
 
 
-def test_bootstrap_interval_covers_the_true_mean_with_seed_and_scene_effects():
-    # errors = true mean + a training seed's effect + a scene's effect + noise
+def simulated(rng, means, seeds=2, samples=12, shared_sd=0.07, own_sd=0.1, sample_sd=0.3, noise_sd=0.05):
+    """errors[seed, sample] per configuration: the true mean, times a training seed's effect
+    (relative: a part every configuration shares, and a part of its own, as training reacts
+    to the mask), times a sample's difficulty (shared: every configuration sees the same
+    scenes), times noise."""
+    shared = rng.normal(0, shared_sd, (seeds, 1))
+    difficulty = 1 + rng.normal(0, sample_sd, (1, samples))
+    return {name: mean * (1 + shared + rng.normal(0, own_sd, (seeds, 1))) * difficulty
+            * (1 + rng.normal(0, noise_sd, (seeds, samples)))
+            for name, mean in means.items()}
+
+
+def test_intervals_cover_the_true_mean_with_two_seeds():
     rng = np.random.default_rng(1)
-    seeds, samples, trials = 4, 12, 300
-    sd_mean = np.sqrt(0.03**2 / seeds + 0.05**2 / samples + 0.01**2 / (seeds * samples))
-    covered, widths = 0, []
-    for t in range(trials):
-        errors = (0.2 + rng.normal(0, 0.03, (seeds, 1)) + rng.normal(0, 0.05, (1, samples))
-                  + rng.normal(0, 0.01, (seeds, samples)))
-        iv = stats.bootstrap_interval(errors, seed=t, resamples=800)
-        covered += iv.low <= 0.2 <= iv.high
-        widths.append(iv.high - iv.low)
-    # with 4 seeds the percentile bootstrap runs a little narrow; it must not run much wider
-    assert 0.85 <= covered / trials <= 0.99
-    assert np.mean(widths) < 1.3 * 2 * 1.96 * sd_mean
+    means = {f"m{k}": 0.1 + 0.02 * k for k in range(6)}
+    covered = total = 0
+    for _ in range(300):
+        errors = simulated(rng, means)
+        pooled = stats.pooled_seed_variance(errors)
+        for name, e in errors.items():
+            iv = stats.interval(e, pooled)
+            # the configuration's mean over all seeds and scenes (each factor has mean one)
+            covered += iv.low <= means[name] <= iv.high
+            total += 1
+    assert 0.90 <= covered / total <= 0.99
+
+
+def test_equal_masks_are_rarely_called_different_with_two_seeds():
+    # the case that a bootstrap over two seeds got wrong: training noise independent per mask
+    rng = np.random.default_rng(2)
+    means = {f"m{k}": 0.1 for k in range(6)}
+    separated = total = 0
+    for _ in range(200):
+        comparisons = stats.compare_all(simulated(rng, means))
+        separated += sum(c.separated for c in comparisons)
+        total += len(comparisons)
+    assert separated / total <= 0.07
+
+
+def test_a_much_better_mask_is_separated():
+    rng = np.random.default_rng(3)
+    means = {"good": 0.1, **{f"m{k}": 0.15 for k in range(5)}}  # 50 % worse
+    found = total = 0
+    for _ in range(100):
+        comparisons = [c for c in stats.compare_all(simulated(rng, means)) if c.first == "good"]
+        found += sum(c.separated and c.difference.mean < 0 for c in comparisons)
+        total += len(comparisons)
+    assert found / total >= 0.85
 
 
 def test_pairing_separates_what_overlapping_intervals_cannot():
-    rng = np.random.default_rng(2)
+    rng = np.random.default_rng(4)
     scene = rng.uniform(0.05, 0.5, size=(3, 12))  # the error each scene causes, shared by both masks
     a = scene + rng.normal(0, 0.002, scene.shape)
     b = scene + 0.02 + rng.normal(0, 0.002, scene.shape)  # b is worse by 2 cm on every scene
-    ia, ib = stats.bootstrap_interval(a), stats.bootstrap_interval(b)
+    pooled = stats.pooled_seed_variance({"a": a, "b": b})
+    ia, ib = stats.interval(a, pooled), stats.interval(b, pooled)
     assert ia.high > ib.low  # the unpaired intervals overlap ...
-    d = stats.paired_difference(a, b)
+    d = stats.paired_difference(a, b, pooled)
     assert d.high < 0 and abs(d.mean + 0.02) < 0.003  # ... the paired difference does not contain zero
 
 
 def test_ranks_tie_what_is_not_separated_and_the_sentence_says_so():
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(5)
     scene = rng.uniform(0.05, 0.5, size=(3, 12))
     errors = {"good": scene + rng.normal(0, 0.003, scene.shape),
               "twin": scene + rng.normal(0, 0.003, scene.shape),
@@ -49,8 +85,33 @@ def test_ranks_tie_what_is_not_separated_and_the_sentence_says_so():
     assert "good < bad" in sentence and "twin < bad" in sentence
 
 
-def test_paired_errors_must_share_seeds_and_samples():
-    import pytest
+def test_seed_effects_split_into_shared_and_own_relative_to_each_mean():
+    # seed 1 is 10 % worse for both masks (shared), at two error levels
+    low = np.array([[0.09, 0.09], [0.11, 0.11]])
+    shared = stats.pooled_seed_variance({"low": low, "high": 3 * low})
+    assert shared.shared == pytest.approx(0.02) and shared.own == pytest.approx(0.0)
+    # seed 1 is 10 % worse for one mask and 10 % better for the other: their own
+    own = stats.pooled_seed_variance({"a": low, "b": 3 * low[::-1]})
+    assert own.shared == pytest.approx(0.0) and own.own == pytest.approx(0.04) and own.own_dof == 1
+    # the shared part cancels in a paired difference, the own part does not
+    a, b = low, low + 0.01
+    d_shared = stats.paired_difference(a, b, shared)
+    d_own = stats.paired_difference(a, b, own)
+    assert d_shared.high - d_shared.low < 0.1 * (d_own.high - d_own.low)
+    # both widen the interval of a configuration whose own seeds happen to agree
+    agree = np.full((2, 2), 0.1)
+    assert stats.interval(agree, shared).high > 0.11 and stats.interval(agree, own).high > 0.11
 
+
+def test_one_seed_gives_sample_only_intervals_and_says_so():
+    errors = {"a": np.array([[0.10, 0.12, 0.11]]), "b": np.array([[0.2, 0.25, 0.22]])}
+    pooled = stats.pooled_seed_variance(errors)
+    assert pooled.shared_dof == pooled.own_dof == 0
+    iv = stats.interval(errors["a"], pooled)
+    assert iv.low < 0.11 < iv.high and np.isfinite([iv.low, iv.high]).all()
+    assert "One training seed" in stats.method_sentence(pooled, 2)
+
+
+def test_paired_errors_must_share_seeds_and_samples():
     with pytest.raises(ValueError, match="same seeds and samples"):
-        stats.paired_difference(np.zeros((2, 5)), np.zeros((2, 4)))
+        stats.paired_difference(np.zeros((2, 5)), np.zeros((2, 4)), stats.SeedVariance(0.0, 1, 0.0, 1))
