@@ -26,6 +26,18 @@ def test_allowed_cells_keep_a_rim_one_nozzle_wide():
     assert allowed[6, 6] and not allowed[0, 0] and 0.7 * disc_cells < allowed.sum() < disc_cells
 
 
+def test_the_start_is_the_initial_mask_with_logits_a_consistent_gradient_can_flip():
+    settings = optimise.DesignSettings()
+    start = optimise.initial_grid(settings, 13)
+    logits = optimise.to_logits(start, settings.start_logit, np.random.default_rng(0))
+    clear = np.abs(2 * start - 1) > 0.5  # cells the noise cannot flip: wholly open or opaque, mostly
+    assert clear.sum() > 100 and np.array_equal((logits > 0)[clear], (start > 0.5)[clear])
+    assert np.abs(logits).max() <= settings.start_logit + 0.5
+    # Adam moves a logit by about lr_mask per step: a gradient that keeps its sign flips a
+    # cell within a tenth of the steps (from +-3.9, 1600 steps changed one cell of the W)
+    assert settings.start_logit / settings.lr_mask <= 0.1 * settings.steps
+
+
 def test_projection_removes_corner_contacts_and_islands_and_the_svg_reads_back_exactly(tmp_path):
     rng = np.random.default_rng(4)
     allowed = optimise.allowed_cells(13, 0.4)
