@@ -130,8 +130,15 @@ class BenchSettings:
                    scenes=(BenchScene("clutter_eval", ("samples=2", "shard_size=2")),))
 
 
-def config_name(aperture_name: str, focus: float) -> str:
-    return f"{aperture_name}_zf{focus:.2f}"
+def config_name(aperture, focus: float) -> str:
+    """A configuration's folder: the aperture's name (for a file, with the start of its
+    sha256, so two masks of one name, such as every design's ``mask.svg``, never share a
+    folder) and Z_f."""
+    from ..apertures import BUILTIN_APERTURES, aperture_dir
+
+    builtin = aperture.name in BUILTIN_APERTURES and Path(aperture.source).parent == aperture_dir()
+    name = aperture.name if builtin else f"{aperture.name}-{aperture.sha256[:8]}"
+    return f"{name}_zf{focus:.2f}"
 
 
 def config_key(settings: BenchSettings, aperture, focus: float) -> str:
@@ -287,7 +294,7 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     from .symmetry import tells_front_from_back
 
     aperture = load_aperture(aperture_source)
-    work = Path(out_dir) / "configs" / config_name(aperture.name, focus)
+    work = Path(out_dir) / "configs" / config_name(aperture, focus)
     key = config_key(settings, aperture, focus)
     cached = work / "result.json"
     if cached.is_file():
@@ -351,7 +358,7 @@ def run_benchmark(settings: BenchSettings, apertures: list[str], focuses: list[f
 
 def progress_line(result: dict, elapsed: float) -> str:
     """One line per finished configuration: its name, its own time, and its L1."""
-    name = config_name(result["aperture"], result["focus_distance"])
+    name = Path(result["_dir"]).name
     if result.get("cached"):
         took = "from the cache"
     else:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import assert_one_line_error
+from optisim.apertures import load_aperture
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -85,6 +86,30 @@ def test_report_holds_every_configuration(bench):
     assert mesh.is_watertight and mesh.volume > 0
 
 
+def vee_folder(bench) -> str:
+    """The user's mask's configuration folder at 0.5 m: its name and the start of its sha256."""
+    (folder,) = [p.name for p in (bench[0] / "configs").glob("vee-*_zf0.50")]
+    return folder
+
+
+def test_masks_of_one_name_get_folders_of_their_own(tmp_path):
+    # every design writes DIR/mask.svg: two designs benchmarked into one folder must not meet
+    from optisim.design.run import config_name
+
+    first, second = tmp_path / "a" / "mask.svg", tmp_path / "b" / "mask.svg"
+    for path, width in ((first, 2), (second, 3)):
+        path.parent.mkdir()
+        path.write_text('<svg xmlns="http://www.w3.org/2000/svg" viewBox="-4.5 -4.5 9 9" width="9mm" '
+                        f'height="9mm"><rect x="-1" y="-1" width="{width}" height="2" fill="white"/></svg>')
+    names = [config_name(load_aperture(p), 0.5) for p in (first, second)]
+    assert names[0] != names[1] and all(n.startswith("mask-") and n.endswith("_zf0.50") for n in names)
+    (tmp_path / "c").mkdir()
+    copy = tmp_path / "c" / "mask.svg"
+    copy.write_bytes(first.read_bytes())
+    assert config_name(load_aperture(copy), 0.5) == names[0]  # the same mask: the same folder, its cache
+    assert config_name(load_aperture("w"), 0.5) == "w_zf0.50"
+
+
 @pytest.mark.slow
 def test_every_mask_sees_the_same_scenes(bench):
     """Paired tests need the same scenes through every mask: the box and the clutter
@@ -93,7 +118,7 @@ def test_every_mask_sees_the_same_scenes(bench):
 
     configs = bench[0] / "configs"
     for folder in ("benchmark", "scene_clutter_eval"):
-        a, b = (EventDepthDataset(configs / name / folder) for name in ("w_zf0.50", "vee_zf0.50"))
+        a, b = (EventDepthDataset(configs / name / folder) for name in ("w_zf0.50", vee_folder(bench)))
         assert len(a) == len(b) == 2
         for i in range(len(a)):
             assert np.array_equal(a[i]["depth"], b[i]["depth"]) and a[i]["depth"].std() > 0
