@@ -66,7 +66,8 @@ def parse_range(text: str, focus: float) -> tuple[float, float]:
 def settings_from(args: argparse.Namespace):
     import dataclasses
 
-    from ..design.optimise import DesignSettings, free_grid
+    from ..design.grid import free_grid
+    from ..design.optimise import DesignSettings
     from ..errors import OptisimError
 
     if args.focus <= 0.016:

@@ -1,12 +1,10 @@
 """Designing a printable mask: the mask and the depth network optimised together.
 
-The mask is a grid of square cells over the 9 mm frame's bounding square (13 x 13 like
-Levin's and Zhou's masks, or a free-form grid of cells one nozzle wide); only cells
-inside the disc, one nozzle in from its edge, may open, so the rim stays whole. Each cell
-has a logit; its transmission is ``sigmoid(beta * logit)`` with ``beta`` annealed from 1
-to ``beta_max``, and over the last ``hard_fraction`` of the steps the forward pass uses
-the binary mask (straight-through gradients), so the network learns the mask that will
-be printed.
+The mask is a grid of cells (:mod:`.grid`: which may open, the start, the penalties, the
+projection and the SVG). Each cell has a logit; its transmission is
+``sigmoid(beta * logit)`` with ``beta`` annealed from 1 to ``beta_max``, and over the last
+``hard_fraction`` of the steps the forward pass uses the binary mask (straight-through
+gradients), so the network learns the mask that will be printed.
 
 Every step composes random depth layouts (the factory's :func:`draw_layout`) from the
 expected event frames of walls at the design depths (:mod:`.differentiable`), runs the
@@ -21,8 +19,8 @@ network and back-propagates the L1 loss plus printability penalties to both:
 
 The final binary grid is projected onto what :func:`optisim.apertures.check_printability`
 accepts (corner contacts closed, opaque islands opened, the minimum throughput restored)
-and written as an SVG of cells (:func:`grid_svg`) that :func:`optisim.apertures.load_aperture`
-reads back exactly.
+and written as an SVG of cells that :func:`optisim.apertures.load_aperture` reads back
+exactly.
 """
 
 from __future__ import annotations
@@ -37,11 +35,8 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from ..apertures.core import FRAME_DIAMETER_MM
-
-#: Built-in masks usable as a starting point and the grid they are drawn on.
-INITS = ("w", "levin", "random")
-
+from .grid import (allowed_cells, asymmetry, diff_penalties, disc_cells, grid_svg, initial_grid, project_printable,
+                   to_logits)
 
 @dataclasses.dataclass(frozen=True)
 class DesignSettings:
@@ -101,124 +96,6 @@ class DesignSettings:
         """Settings for a GPU: a denser bank, more windows, longer and larger."""
         return cls(**{"depth_count": 16, "phases": 8, "sharp_spp": 32, "steps": 6000, "warmup_steps": 1000,
                       "batch": 16, "crop": (144, 288), "network": (16, 32, 64, 128), **kw})
-
-
-def free_grid(nozzle_mm: float) -> int:
-    """Cells per side when each cell is at least one nozzle wide (odd, so a cell is centred)."""
-    n = int(FRAME_DIAMETER_MM // nozzle_mm)
-    return n if n % 2 else n - 1
-
-
-def allowed_cells(grid: int, nozzle_mm: float) -> np.ndarray:
-    """(grid, grid) bool: cells wholly inside the disc shrunk by one nozzle (the rim)."""
-    cell = FRAME_DIAMETER_MM / grid
-    edges = np.arange(grid + 1) * cell - FRAME_DIAMETER_MM / 2
-    far = np.maximum(np.abs(edges[:-1]), np.abs(edges[1:]))  # farthest coordinate of each cell, per axis
-    corner = np.hypot(far[:, None], far[None, :])
-    return corner <= FRAME_DIAMETER_MM / 2 - nozzle_mm + 1e-9
-
-
-def initial_grid(settings: DesignSettings, grid: int) -> np.ndarray:
-    """Transmission (grid, grid) in [0, 1] of the starting mask (row 0 at the top)."""
-    from ..apertures import load_aperture
-
-    if settings.init == "random":
-        rng = np.random.default_rng(settings.seed)
-        start = (rng.uniform(size=(grid, grid)) < 0.5).astype(np.float64)
-    elif settings.init in ("w", "levin"):
-        start = load_aperture(settings.init).raster(grid * 8).reshape(grid, 8, grid, 8).mean(axis=(1, 3))
-    else:
-        raise ValueError(f"init must be one of {', '.join(INITS)}, got {settings.init!r}")
-    return start * allowed_cells(grid, settings.nozzle_mm)
-
-
-def to_logits(transmission: np.ndarray, magnitude: float, rng: np.random.Generator) -> np.ndarray:
-    """Logits of a starting transmission in [0, 1]: +-``magnitude`` for open and opaque
-    cells, linear between, with a little noise so ties (and symmetry) break."""
-    return magnitude * (2 * np.asarray(transmission, dtype=np.float64) - 1) + rng.normal(0, 0.1, np.shape(transmission))
-
-
-def corner_contacts(t: torch.Tensor) -> torch.Tensor:
-    """Soft count of 2 x 2 blocks whose open (or opaque) cells touch only at a corner."""
-    a, b, c, d = t[:-1, :-1], t[:-1, 1:], t[1:, :-1], t[1:, 1:]
-    # open a, d with opaque b, c is also opaque b, c touching at a point: one term per diagonal
-    return (a * d * (1 - b) * (1 - c) + b * c * (1 - a) * (1 - d)).sum()
-
-
-def single_islands(t: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
-    """Soft count of opaque cells inside the allowed region with all four neighbours open."""
-    p = torch.nn.functional.pad(t, (1, 1, 1, 1))
-    neighbours = p[:-2, 1:-1] * p[2:, 1:-1] * p[1:-1, :-2] * p[1:-1, 2:]
-    return ((1 - t) * neighbours * allowed).sum()
-
-
-def project_printable(grid: np.ndarray, allowed: np.ndarray, score: np.ndarray, min_open: float,
-                      disc_cells: float) -> np.ndarray:
-    """The nearest binary grid without corner contacts or opaque islands, open enough.
-
-    Contacts are closed at the open cell of lowest ``score`` (the logit); opaque pieces
-    not reaching the rim are opened; if throughput falls short, the most wanted
-    closed cells open one at a time as long as that creates no new problem.
-    """
-    g = (grid > 0.5) & allowed
-    for _ in range(4 * g.size):
-        changed = False
-        for i in range(g.shape[0] - 1):
-            for j in range(g.shape[1] - 1):
-                block = g[i:i + 2, j:j + 2]
-                if block[0, 0] == block[1, 1] and block[0, 1] == block[1, 0] and block[0, 0] != block[0, 1]:
-                    cells = [(i, j), (i + 1, j + 1)] if block[0, 0] else [(i, j + 1), (i + 1, j)]
-                    weakest = min(cells, key=lambda c: score[c])
-                    g[weakest] = False
-                    changed = True
-        # opaque pieces (4-connected) must reach the rim: the cells outside ``allowed``
-        opaque = ~g
-        labels, count = ndimage.label(opaque)
-        held = set(np.unique(labels[~allowed])) - {0}
-        for k in range(1, count + 1):
-            if k not in held:
-                g[labels == k] = True
-                changed = True
-        if not changed:
-            break
-    order = np.argsort(-score, axis=None)
-    for flat in order:
-        if g.sum() / disc_cells >= min_open:
-            break
-        c = np.unravel_index(flat, g.shape)
-        if g[c] or not allowed[c]:
-            continue
-        trial = g.copy()
-        trial[c] = True
-        if not _has_problem(trial, allowed):
-            g = trial
-    return g
-
-
-def _has_problem(g: np.ndarray, allowed: np.ndarray) -> bool:
-    a, b, c, d = g[:-1, :-1], g[:-1, 1:], g[1:, :-1], g[1:, 1:]
-    if np.any((a == d) & (b == c) & (a != b)):
-        return True
-    labels, count = ndimage.label(~g)
-    held = set(np.unique(labels[~allowed])) - {0}
-    return len(held) < count
-
-
-def grid_svg(grid: np.ndarray, title: str, description: str) -> str:
-    """An SVG mask (the format of ``apertures/``) with one white rect per open cell."""
-    n = grid.shape[0]
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             '<svg xmlns="http://www.w3.org/2000/svg" width="9mm" height="9mm" viewBox="-4.5 -4.5 9 9">',
-             f"  <title>{title}</title>", f"  <desc>{description}</desc>",
-             "  <!-- Mask seen from the sensor side, in mm. White = open, black = opaque, painted in order. -->",
-             '  <rect x="-4.5" y="-4.5" width="9" height="9" fill="black"/>',
-             f"  <!-- {n} x {n} grid spanning the disc's bounding square: cells of 9/{n} mm; row 0 at the top. -->",
-             f'  <g fill="white" transform="translate(-4.5 -4.5) scale({FRAME_DIAMETER_MM / n!r})">']
-    for i in range(n):
-        lines.append(f"    <!-- row {i:2d} {''.join('1' if v else '0' for v in grid[i])} -->")
-        lines += [f'    <rect x="{j}" y="{i}" width="1" height="1"/>' for j in range(n) if grid[i, j]]
-    lines += ["  </g>", "</svg>", ""]
-    return "\n".join(lines)
 
 
 @dataclasses.dataclass
@@ -337,8 +214,9 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     n = grid * sub
     allowed_np = allowed_cells(grid, settings.nozzle_mm)
     allowed = torch.from_numpy(allowed_np.astype(np.float64))
-    disc_cells = _disc_cells(grid)
-    logits = torch.tensor(to_logits(initial_grid(settings, grid), settings.start_logit, rng), requires_grad=True)
+    disc = disc_cells(grid)
+    start = initial_grid(settings.init, grid, settings.nozzle_mm, settings.seed)
+    logits = torch.tensor(to_logits(start, settings.start_logit, rng), requires_grad=True)
     camera = camera_for(recipe)
     blur = max(float(optics_blur(camera, z)) for z in depths)
     size = 2 * int(math.ceil(blur / 2 + 4)) + 1
@@ -384,9 +262,9 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         target = torch.from_numpy(np.stack(depth_maps)[:, None]).float()
         pred = net(batch)
         l1 = diff.masked_l1(pred, target)
-        open_share = (t * allowed).sum() / disc_cells
+        open_share = (t * allowed).sum() / disc
         penalty = (diff_penalties(t, allowed) + 10 * torch.relu(settings.min_open_fraction - open_share)
-                   + (torch.relu(0.1 - _asymmetry(t)) if symmetric_matters else 0.0))
+                   + (torch.relu(0.1 - asymmetry(t)) if symmetric_matters else 0.0))
         loss = l1 + settings.penalty * penalty
         opt_net.zero_grad()
         opt_mask.zero_grad()
@@ -402,24 +280,10 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         if on_step is not None:
             on_step(row)
     final = torch.sigmoid(settings.beta_max * logits).detach().numpy() * allowed_np
-    grid_out = project_printable(final, allowed_np, logits.detach().numpy(), settings.min_open_fraction, disc_cells)
+    grid_out = project_printable(final, allowed_np, logits.detach().numpy(), settings.min_open_fraction, disc)
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
     return DesignResult(grid_out, losses, snapshots, time.perf_counter() - t0)
-
-
-def diff_penalties(t: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
-    """Soft corner contacts plus single-cell islands."""
-    return corner_contacts(t) + single_islands(t, allowed)
-
-
-def _asymmetry(t: torch.Tensor) -> torch.Tensor:
-    return (t - t.flip(0, 1)).abs().sum() / t.sum().clamp_min(1e-6)
-
-
-def _disc_cells(grid: int) -> float:
-    """The 9 mm disc's area in cells."""
-    return math.pi / 4 * grid**2
 
 
 def optics_blur(camera, depth: float) -> float:

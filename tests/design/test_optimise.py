@@ -12,11 +12,12 @@ import torch
 from conftest import assert_one_line_error
 from slicer import printed, sliced
 from optisim.apertures import check_printability, load_aperture
+from optisim.design import grid as mask_grid
 from optisim.design import optimise
 
 
 def test_allowed_cells_keep_a_rim_one_nozzle_wide():
-    allowed = optimise.allowed_cells(13, 0.4)
+    allowed = mask_grid.allowed_cells(13, 0.4)
     cell = 9 / 13
     edges = np.arange(14) * cell - 4.5
     for i, j in zip(*np.nonzero(allowed)):
@@ -28,8 +29,8 @@ def test_allowed_cells_keep_a_rim_one_nozzle_wide():
 
 def test_the_start_is_the_initial_mask_with_logits_a_consistent_gradient_can_flip():
     settings = optimise.DesignSettings()
-    start = optimise.initial_grid(settings, 13)
-    logits = optimise.to_logits(start, settings.start_logit, np.random.default_rng(0))
+    start = mask_grid.initial_grid(settings.init, 13, settings.nozzle_mm)
+    logits = mask_grid.to_logits(start, settings.start_logit, np.random.default_rng(0))
     clear = np.abs(2 * start - 1) > 0.5  # cells the noise cannot flip: wholly open or opaque, mostly
     assert clear.sum() > 100 and np.array_equal((logits > 0)[clear], (start > 0.5)[clear])
     assert np.abs(logits).max() <= settings.start_logit + 0.5
@@ -40,10 +41,10 @@ def test_the_start_is_the_initial_mask_with_logits_a_consistent_gradient_can_fli
 
 def test_projection_removes_corner_contacts_and_islands_and_the_svg_reads_back_exactly(tmp_path):
     rng = np.random.default_rng(4)
-    allowed = optimise.allowed_cells(13, 0.4)
+    allowed = mask_grid.allowed_cells(13, 0.4)
     raw = rng.uniform(size=(13, 13))  # a random grid: full of contacts and islands
     assert not check_printability(_aperture(tmp_path / "raw.svg", (raw > 0.5) & allowed)).printable
-    grid = optimise.project_printable(raw, allowed, raw, 0.15, optimise._disc_cells(13))
+    grid = mask_grid.project_printable(raw, allowed, raw, 0.15, mask_grid.disc_cells(13))
     aperture = _aperture(tmp_path / "projected.svg", grid)
     assert check_printability(aperture).printable
     assert aperture.open_fraction >= 0.15 - 1e-9
@@ -53,17 +54,17 @@ def test_projection_removes_corner_contacts_and_islands_and_the_svg_reads_back_e
 
 
 def _aperture(path, grid):
-    path.write_text(optimise.grid_svg(grid, path.stem, "test"))
+    path.write_text(mask_grid.grid_svg(grid, path.stem, "test"))
     return load_aperture(path)
 
 
 def test_soft_penalties_count_contacts_and_single_islands():
     t = torch.zeros(5, 5, dtype=torch.float64)
     t[1, 1] = t[2, 2] = 1.0  # one diagonal contact
-    assert optimise.corner_contacts(t).item() == pytest.approx(1.0)
+    assert mask_grid.corner_contacts(t).item() == pytest.approx(1.0)
     ring = torch.ones(5, 5, dtype=torch.float64)
     ring[2, 2] = 0.0  # an opaque cell with four open neighbours
-    assert optimise.single_islands(ring, torch.ones(5, 5, dtype=torch.float64)).item() == pytest.approx(1.0)
+    assert mask_grid.single_islands(ring, torch.ones(5, 5, dtype=torch.float64)).item() == pytest.approx(1.0)
 
 
 @pytest.mark.slow
