@@ -155,20 +155,25 @@ def run_design(args: argparse.Namespace) -> int:
     write_report(results, bench_out, title="Designed mask beside the six",
                  notes=[f"The designed mask ({settings.grid} x {settings.grid} grid, from {settings.init}) and the "
                         f"six of the paper at Z_f = {settings.focus:g} m, {bench.seeds} training seeds each."])
-    print(verdict(summary_rows(results), scene_names(results)))
+    from ..design.report import paired_differences
+
+    print(verdict(summary_rows(results), scene_names(results), paired_differences(results, "mask")))
     print(f"report: {bench_out / 'report.html'}")
     return 0
 
 
-def verdict(rows: list[dict], scenes: list[str] = ()) -> str:
+def verdict(rows: list[dict], scenes: list[str] = (), paired: dict[str, dict] | None = None) -> str:
     """The designed mask against the best of the six, in the target's terms: on the box and
-    on every further scene of the benchmark (``scenes``, by name), one line each."""
-    lines = [_verdict_on(rows, "", "box"), *(_verdict_on(rows, f"{name}_", name) for name in scenes)]
+    on every further scene of the benchmark (``scenes``, by name), one line each, with the
+    paired difference where ``paired`` (``{"box" or scene: {aperture: Interval}}``) has it."""
+    paired = paired or {}
+    lines = [_verdict_on(rows, "", "box", paired.get("box", {})),
+             *(_verdict_on(rows, f"{name}_", name, paired.get(name, {})) for name in scenes)]
     reached = all(line.endswith(": reached") for line in lines)
     return "\n".join([*lines, f"target on {1 + len(scenes)} benchmark(s): {'reached' if reached else 'not reached'}"])
 
 
-def _verdict_on(rows: list[dict], prefix: str, where: str) -> str:
+def _verdict_on(rows: list[dict], prefix: str, where: str, paired: dict) -> str:
     l1, interval = f"{prefix}l1_cm", f"{prefix}l1_interval_cm"
     mine = next(r for r in rows if r["aperture"] == "mask")
     others = [r for r in rows if r["aperture"] != "mask" and r.get(l1, "") != ""]
@@ -177,7 +182,9 @@ def _verdict_on(rows: list[dict], prefix: str, where: str) -> str:
     b_low, b_high = (float(v) for v in best[interval].strip("[]").split(","))
     gain = 100 * (1 - mine[l1] / best[l1])
     separated = high < b_low
+    d = paired.get(best["aperture"])
+    pair = "" if d is None else f", paired {100 * d.mean:+.1f} cm [{100 * d.low:+.1f}, {100 * d.high:+.1f}]"
     return (f"designed mask on {where}: L1 {mine[l1]:.1f} cm [{low:.1f}, {high:.1f}] against {best['aperture']}, "
             f"the best of the six, {best[l1]:.1f} cm [{b_low:.1f}, {b_high:.1f}]: {gain:+.0f} % "
-            f"({'intervals do not overlap' if separated else 'intervals overlap'}); target (>= 10 % lower, "
+            f"({'intervals do not overlap' if separated else 'intervals overlap'}{pair}); target (>= 10 % lower, "
             f"non-overlapping): {'reached' if gain >= 10 and separated else 'not reached'}")

@@ -179,6 +179,24 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
     return out
 
 
+def paired_differences(results: list[dict], name: str) -> dict[str, dict]:
+    """``{"box" or scene: {other aperture: Interval of L1(name) - L1(other)}}`` at ``name``'s
+    focus distance: the paired comparisons of the report."""
+    from .stats import Interval
+
+    focus = next(r["focus_distance"] for r in results if r["aperture"] == name)
+    out = {}
+    for where, scene in (("box", None), *((n, n) for n in scene_names(results))):
+        out[where] = {}
+        for c in separation(results, scene).get(focus, {}).get("comparisons", []):
+            d = c.difference
+            if c.first == name:
+                out[where][c.second] = d
+            elif c.second == name:
+                out[where][c.first] = Interval(-d.mean, -d.high, -d.low)
+    return out
+
+
 def _ends(sep: dict[float, dict], result: dict) -> dict:
     """``l1_low_m`` and ``l1_high_m`` of the result's interval in a :func:`separation`."""
     iv = sep.get(result["focus_distance"], {}).get("intervals", {}).get(result["aperture"])

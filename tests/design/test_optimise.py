@@ -121,6 +121,22 @@ def test_the_verdict_needs_ten_percent_and_separate_intervals():
     assert lines[-1] == "target on 2 benchmark(s): not reached"
     both = verdict([on_clutter(row("mask", 10.0, 9.0, 11.0), 12.0, 11.0, 13.0), *clutter_six], ["clutter_eval"])
     assert both.splitlines()[-1] == "target on 2 benchmark(s): reached"
+    # the paired difference with the best of the six, where the report has it
+    from optisim.design.stats import Interval
+
+    paired = {"box": {"w": Interval(-0.02, -0.031, -0.009)}}
+    assert "paired -2.0 cm [-3.1, -0.9]" in verdict([row("mask", 10.0, 9.0, 11.0), *six], [], paired)
+
+
+def test_paired_differences_are_the_designed_mask_minus_each_other():
+    from optisim.design.report import paired_differences
+
+    def result(name, errors):
+        return {"aperture": name, "focus_distance": 0.5, "learned": {"errors_m": errors, "scenes": {}}}
+
+    mask, w = [[0.10, 0.12, 0.11], [0.11, 0.13, 0.12]], [[0.12, 0.15, 0.13], [0.13, 0.16, 0.14]]
+    d = paired_differences([result("w", w), result("mask", mask)], "mask")["box"]["w"]
+    assert d.mean == pytest.approx(np.mean(mask) - np.mean(w)) and d.low < d.mean < d.high < 0
 
 
 def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
