@@ -199,12 +199,26 @@ def coded_frames(sharp: torch.Tensor, psfs: torch.Tensor, open_fraction: torch.T
     return (full[..., r:r + h, r:r + w] * open_fraction).clamp_min(0.0)
 
 
-def wall_event_frames(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, config: EmulatorConfig
-                      ) -> torch.Tensor:
-    """(K, H, W) expected event counts of the walls at the model's depths through ``mask``."""
+def coded_walls(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, supersample: int = 1) -> torch.Tensor:
+    """(K, T, H, W) coded frames of the walls at the model's depths through ``mask``, as
+    the bank's convolution renderer forms them: the sharp frames (K, T, kH, kW) on k x k
+    sub-pixels convolved with the PSF at their pitch (the model's camera), then the mean
+    over each pixel's sub-pixels (a whole-pixel sharp image and a pixel-integrated PSF
+    would integrate each dot over a pixel twice)."""
     psfs = psf(mask, model).to(sharp.dtype)  # float32 frames: the FFTs need no more
     fraction = mask.to(torch.float64).mean() / _disc_fraction(mask.shape[0])
-    return expected_counts(coded_frames(sharp, psfs, fraction).transpose(0, 1), config)
+    coded = coded_frames(sharp, psfs, fraction)
+    if supersample == 1:
+        return coded
+    k, t, h, w = coded.shape
+    return F.avg_pool2d(coded.reshape(k * t, 1, h, w), supersample).reshape(k, t, h // supersample, w // supersample)
+
+
+def wall_event_frames(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, config: EmulatorConfig,
+                      supersample: int = 1) -> torch.Tensor:
+    """(K, H, W) expected event counts of the walls at the model's depths through ``mask``
+    (:func:`coded_walls`)."""
+    return expected_counts(coded_walls(mask, model, sharp, supersample).transpose(0, 1), config)
 
 
 def _disc_fraction(n: int) -> float:

@@ -129,8 +129,9 @@ def wall_recipe(settings: DesignSettings, aperture: str = "open"):
 
 def sharp_walls(recipe, on_frame: Callable[[], None] | None = None, with_times: bool = False):
     """The sharp (pinhole) frames of the bank's walls, as the bank renders them before
-    convolving: per phase a (K, T, H, W) array (T, the frames of its window, varies with
-    the motion's speed there), and the depths (K,).
+    convolving (on ``render.supersample`` x ``render.supersample`` sub-pixels, the same
+    light paths per pixel): per phase a (K, T, kH, kW) array (T, the frames of its window,
+    varies with the motion's speed there), and the depths (K,).
 
     They do not depend on the mask, which is what lets the optimiser re-blur them at
     every step. ``with_times`` also returns the frame times of each phase.
@@ -138,19 +139,21 @@ def sharp_walls(recipe, on_frame: Callable[[], None] | None = None, with_times: 
     from ..factory.bank import phase_start, wall_albedo, wall_scene
     from ..factory.observe import camera_for, seeds, trajectory_for
     from ..render.frame import scene_renderer
+    from ..render.layered import sharp_render, widened
     from ..render.sequence import SequenceRenderer
 
     cfg = recipe.bank
-    camera = camera_for(recipe)
+    k = recipe.render.supersample
+    camera = widened(camera_for(recipe), 0, k)
     trajectory = trajectory_for(recipe)
     out, all_times = [], []
     for phase in range(cfg.phases):
         start = phase_start(recipe, 0, phase)
         sequence_cfg = dataclasses.replace(recipe.sequence, start=start)
         per_depth, times = [], None
-        for k, depth in enumerate(cfg.depths):
-            render_seed, _, _, rng = seeds(cfg.seed, 0, k + 1, phase)
-            render = dataclasses.replace(recipe.render, seed=render_seed, spp=cfg.sharp_spp, integrator="ptracer")
+        for level, depth in enumerate(cfg.depths):
+            render_seed, _, _, rng = seeds(cfg.seed, 0, level + 1, phase)
+            render = sharp_render(dataclasses.replace(recipe.render, seed=render_seed), cfg.sharp_spp, k)
             renderer = scene_renderer(wall_scene(float(depth), wall_albedo(cfg.albedo, rng)), camera, None,
                                       recipe.projector, render, recipe.rig, trajectory, start)
             sequence = SequenceRenderer(renderer, trajectory, recipe.rig, recipe.projector, sequence_cfg)
@@ -171,19 +174,18 @@ def surrogate_agreement(recipe, aperture_name: str, sharp: list[np.ndarray], dep
     correlation over pixels (also after a 5 x 5 box sum, the scale of a blurred dot) and
     the ratio of the totals."""
     from ..apertures import load_aperture
-    from ..factory.bank import coded_image
+    from ..factory.bank import coded_image, wall_psf
     from ..factory.observe import camera_for, events_to_frame
-    from ..render.psf import MASK_RESOLUTION, PSFSpec, analytic_psf
+    from ..render.layered import binned, widened
     from . import differentiable as diff
 
     aperture = load_aperture(aperture_name)
-    camera = camera_for(recipe)
-    mask = aperture.raster(MASK_RESOLUTION)
+    k = recipe.render.supersample
+    fine = widened(camera_for(recipe), 0, k)
     emulated, expected = [], []
-    for k, depth in enumerate(depths):
-        size = 2 * int(math.ceil(optics_blur(camera, depth) / 2 + 4)) + 1
-        psf_k = analytic_psf(mask, PSFSpec(camera, size=size), float(depth))
-        coded = np.stack([coded_image(f, psf_k, aperture.open_fraction) for f in sharp[0][k]])
+    for level, depth in enumerate(depths):
+        psf = wall_psf(aperture_name, aperture.sha256, fine, float(depth), recipe.render.mount)
+        coded = np.stack([binned(coded_image(f, psf, aperture.open_fraction), k) for f in sharp[0][level]])
         h, w = coded.shape[-2:]
         frame = events_to_frame(zip(times[0].tolist(), coded), recipe, h, w, emulator_seed, float(times[0][0]))
         emulated.append(frame.sum(0))
@@ -201,6 +203,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     """Optimise the mask grid and a depth network together on layouts composed from ``sharp``."""
     from ..factory.compose import draw_layout
     from ..factory.observe import camera_for
+    from ..render.layered import widened
     from ..train.config import ModelConfig
     from ..train.model import DepthNet
     from . import differentiable as diff
@@ -218,13 +221,14 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     start = initial_grid(settings.init, grid, settings.nozzle_mm, settings.seed)
     logits = torch.tensor(to_logits(start, settings.start_logit, rng), requires_grad=True)
     camera = camera_for(recipe)
+    k = recipe.render.supersample  # the sharp walls' sub-pixels per pixel side, as the bank's
     blur = max(float(optics_blur(camera, z)) for z in depths)
-    size = 2 * int(math.ceil(blur / 2 + 4)) + 1
-    model = diff.PSFModel.build(camera, depths, size, n, dtype=torch.float32)
-    margin = size // 2 + 1
+    size = 2 * int(math.ceil(k * (blur / 2 + 4))) + 1  # sub-pixels
+    model = diff.PSFModel.build(widened(camera, 0, k), depths, size, n, dtype=torch.float32)
+    margin = int(math.ceil(size / 2 / k)) + 1  # pixels
     emulator = recipe.events
-    frames = [torch.from_numpy(p) for p in sharp]  # per phase (K, T, H, W)
-    height, width = sharp[0].shape[-2:]
+    frames = [torch.from_numpy(p) for p in sharp]  # per phase (K, T, kH, kW)
+    height, width = sharp[0].shape[-2] // k, sharp[0].shape[-1] // k
     if settings.crop[0] + 2 * margin > height or settings.crop[1] + 2 * margin > width:
         raise ValueError(f"crop {settings.crop} with a margin of {margin} px (half the PSF) does not fit the "
                          f"{height} x {width} frames")
@@ -250,8 +254,8 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         phase = int(rng.integers(len(frames)))
         y = int(rng.integers(margin, height - ch - margin + 1))
         x = int(rng.integers(margin, width - cw - margin + 1))
-        window = frames[phase][..., y - margin:y + ch + margin, x - margin:x + cw + margin]
-        walls = diff.wall_event_frames(mask, model, window, emulator).float()[:, margin:-margin, margin:-margin]
+        window = frames[phase][..., k * (y - margin):k * (y + ch + margin), k * (x - margin):k * (x + cw + margin)]
+        walls = diff.wall_event_frames(mask, model, window, emulator, k).float()[:, margin:-margin, margin:-margin]
         depth_maps, levels = [], []
         for _ in range(settings.batch):
             d = draw_layout(rng, height, width, recipe.layout)[y:y + ch, x:x + cw]

@@ -131,3 +131,29 @@ def test_expected_counts_follow_the_emulator_on_rendered_walls():
     agreement = surrogate_agreement(recipe, "w", sharp, depths, times)
     assert agreement["pearson_pixel"] > 0.95
     assert 0.9 < agreement["total_ratio"] < 1.4  # the refractory period and low-pass drop ~20 % (README)
+
+
+def test_coded_walls_are_formed_as_the_bank_forms_them():
+    """Sharp walls on k x k sub-pixels, convolved at their pitch, averaged back to pixels:
+    the bank's convolution renderer, not a whole-pixel image convolved with the
+    pixel-integrated PSF (each dot integrated over a pixel twice)."""
+    from optisim.factory.bank import coded_image
+    from optisim.render.layered import binned, widened
+
+    k, depth, size = 2, 2.5, 41
+    fine = widened(CAMERA, 0, k)
+    mask = load_aperture("w").raster(104)
+    sharp = np.zeros((1, 2, 2 * 36, 2 * 36))
+    sharp[0, 0, 23, 30] = sharp[0, 0, 50, 47] = 1.0  # dots on sub-pixels
+    sharp[0, 1, 24, 31] = sharp[0, 1, 51, 46] = 1.0  # the next frame: moved by a sub-pixel
+    model = diff.PSFModel.build(fine, [depth], size, 104)
+    ours = diff.coded_walls(torch.from_numpy(mask), model, torch.from_numpy(sharp), k)[0].numpy()
+    fraction = float(mask.mean() / diff._disc_fraction(104))
+    psf = analytic_psf(mask, PSFSpec(fine, size=size), depth)
+    bank = np.stack([binned(coded_image(f, psf, fraction), k) for f in sharp[0]])
+    assert ours.shape == (2, 36, 36)
+    assert np.abs(ours - bank).max() < 1e-5 * bank.max()
+    whole = np.stack([coded_image(binned(f, k), analytic_psf(mask, PSFSpec(CAMERA, size=21), depth), fraction)
+                      for f in sharp[0]])
+    assert np.isclose(whole.sum(), bank.sum(), rtol=1e-3)  # the same light ...
+    assert np.abs(whole - bank).max() > 0.05 * bank.max()  # ... spread over a wider footprint
