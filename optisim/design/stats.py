@@ -8,8 +8,8 @@ box distances, rendered through each mask), so two configurations are compared *
 seed by seed and sample by sample.
 
 The mean over seeds and samples varies with the samples and with the training seed
-(weights and sample order). A seed's effect has two parts: one every mask shares (seed 0
-trained better than seed 1 for all seven masks on the box) and one of its own (how
+(weights and sample order). A seed's effect has two parts: one every mask shares (seed 1
+trained better than seed 0 for every mask on the medium box) and one of its own (how
 training reacts to this mask: two masks one cell apart, trained with the same seeds,
 differed by 4.9 cm on one scene). A paired difference cancels the shared part and keeps
 the other, which a mask's own two or three seeds cannot estimate: a bootstrap over two
