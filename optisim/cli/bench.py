@@ -93,8 +93,9 @@ def run_apertures(args: argparse.Namespace) -> int:
              f"{settings.seeds} training seed(s) per configuration; {computed} configuration(s) computed, "
              f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the full sensor's 4.86 um "
              "pitch; learned error on the small camera (320 x 180): the mean over seeds and benchmark samples of "
-             "each sample's L1, with a 95 % interval over both (the seeds' effects pooled over the configurations). The ranking is the box benchmark's; "
-             "each further scene has its own L1, interval and rank."]
+             "each sample's L1, with a 95 % interval over both (the seeds' effects pooled over the "
+             "configurations). The ranking is the box benchmark's; each further scene has its own L1, interval "
+             "and rank."]
     paths = write_report(results, args.out, notes=notes)
     rows = summary_rows(results)
     best = best_rows(rows)[0]

@@ -155,9 +155,12 @@ def run_design(args: argparse.Namespace) -> int:
     write_report(results, bench_out, title="Designed mask beside the six",
                  notes=[f"The designed mask ({settings.grid} x {settings.grid} grid, from {settings.init}) and the "
                         f"six of the paper at Z_f = {settings.focus:g} m, {bench.seeds} training seeds each."])
-    from ..design.report import paired_differences
+    from ..design.report import paired_differences, separation
 
-    print(verdict(summary_rows(results), scene_names(results), paired_differences(results, "mask")))
+    scenes = scene_names(results)
+    separations = {"box": separation(results), **{name: separation(results, name) for name in scenes}}
+    rows = summary_rows(results, separations["box"], {name: separations[name] for name in scenes})
+    print(verdict(rows, scenes, paired_differences(separations, "mask", settings.focus)))
     print(f"report: {bench_out / 'report.html'}")
     return 0
 

@@ -222,10 +222,8 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     logits = torch.tensor(to_logits(start, settings.start_logit, rng), requires_grad=True)
     camera = camera_for(recipe)
     k = recipe.render.supersample  # the sharp walls' sub-pixels per pixel side, as the bank's
-    blur = max(float(optics_blur(camera, z)) for z in depths)
-    size = 2 * int(math.ceil(k * (blur / 2 + 4))) + 1  # sub-pixels
+    size, margin = psf_window(camera, depths, k)
     model = diff.PSFModel.build(widened(camera, 0, k), depths, size, n, dtype=torch.float32)
-    margin = int(math.ceil(size / 2 / k)) + 1  # pixels
     emulator = recipe.events
     frames = [torch.from_numpy(p) for p in sharp]  # per phase (K, T, kH, kW)
     height, width = sharp[0].shape[-2] // k, sharp[0].shape[-1] // k
@@ -288,6 +286,16 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
     return DesignResult(grid_out, losses, snapshots, time.perf_counter() - t0)
+
+
+def psf_window(camera, depths, supersample: int) -> tuple[int, int]:
+    """The PSF patch side on sub-pixels (the largest blur of Eq. 1 and 4 px of diffraction
+    lobes on each side) and the margin in pixels a training window needs around it so
+    its edges see the light from outside (half the patch, and one more)."""
+    k = supersample
+    blur = max(optics_blur(camera, float(z)) for z in depths)
+    size = 2 * int(math.ceil(k * (blur / 2 + 4))) + 1
+    return size, int(math.ceil(size / 2 / k)) + 1
 
 
 def optics_blur(camera, depth: float) -> float:

@@ -179,16 +179,15 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
     return out
 
 
-def paired_differences(results: list[dict], name: str) -> dict[str, dict]:
-    """``{"box" or scene: {other aperture: Interval of L1(name) - L1(other)}}`` at ``name``'s
-    focus distance: the paired comparisons of the report."""
+def paired_differences(separations: dict[str, dict[float, dict]], name: str, focus: float) -> dict[str, dict]:
+    """``{"box" or scene: {other aperture: Interval of L1(name) - L1(other)}}`` at ``focus``,
+    from the :func:`separation` of the box and of each scene (``separations``, by those names)."""
     from .stats import Interval
 
-    focus = next(r["focus_distance"] for r in results if r["aperture"] == name)
     out = {}
-    for where, scene in (("box", None), *((n, n) for n in scene_names(results))):
+    for where, sep in separations.items():
         out[where] = {}
-        for c in separation(results, scene).get(focus, {}).get("comparisons", []):
+        for c in sep.get(focus, {}).get("comparisons", []):
             d = c.difference
             if c.first == name:
                 out[where][c.second] = d

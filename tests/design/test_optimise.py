@@ -129,25 +129,26 @@ def test_the_verdict_needs_ten_percent_and_separate_intervals():
 
 
 def test_paired_differences_are_the_designed_mask_minus_each_other():
-    from optisim.design.report import paired_differences
+    from optisim.design.report import paired_differences, separation
 
     def result(name, errors):
         return {"aperture": name, "focus_distance": 0.5, "learned": {"errors_m": errors, "scenes": {}}}
 
     mask, w = [[0.10, 0.12, 0.11], [0.11, 0.13, 0.12]], [[0.12, 0.15, 0.13], [0.13, 0.16, 0.14]]
-    d = paired_differences([result("w", w), result("mask", mask)], "mask")["box"]["w"]
-    assert d.mean == pytest.approx(np.mean(mask) - np.mean(w)) and d.low < d.mean < d.high < 0
+    for order in ([result("w", w), result("mask", mask)], [result("mask", mask), result("w", w)]):
+        d = paired_differences({"box": separation(order)}, "mask", 0.5)["box"]["w"]
+        assert d.mean == pytest.approx(np.mean(mask) - np.mean(w)) and d.low < d.mean < d.high < 0
 
 
 def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
-    import math
-
     from optisim.factory.observe import camera_for
 
     settings = optimise.DesignSettings.gpu()
-    camera = camera_for(optimise.wall_recipe(settings))
+    recipe = optimise.wall_recipe(settings)
+    camera = camera_for(recipe)
+    size, margin = optimise.psf_window(camera, recipe.bank.depths, recipe.render.supersample)
     blur = max(optimise.optics_blur(camera, z) for z in (settings.depth_min, settings.depth_max))
-    margin = (2 * math.ceil(blur / 2 + 4) + 1) // 2 + 1  # as optimise_mask sizes the PSF
+    assert size >= recipe.render.supersample * blur and margin >= size / 2 / recipe.render.supersample
     assert settings.crop[0] + 2 * margin <= camera.sensor.height
     assert settings.crop[1] + 2 * margin <= camera.sensor.width
 
