@@ -78,6 +78,8 @@ def pooled_seed_variance(errors: dict[str, np.ndarray] | list[np.ndarray]) -> Se
         (0.02, 1, 0.0, 1)
     """
     tables = list(errors.values() if isinstance(errors, dict) else errors)
+    if not tables:  # nothing learned (criteria only)
+        return SeedVariance(0.0, 0, 0.0, 0)
     means = np.stack([per_seed(e) for e in tables])  # (configurations, seeds)
     configurations, seeds = means.shape
     if seeds < 2:

@@ -112,6 +112,15 @@ def test_one_seed_gives_sample_only_intervals_and_says_so():
     assert "One training seed" in stats.method_sentence(pooled, 2)
 
 
+def test_a_benchmark_without_learned_errors_has_nothing_to_pool_or_separate():
+    # `bench apertures --no-learned`: criteria only
+    from optisim.design.report import separation
+
+    assert stats.pooled_seed_variance({}) == stats.SeedVariance(0.0, 0, 0.0, 0)
+    sep = separation([{"aperture": "w", "focus_distance": 0.5, "learned": None}])
+    assert sep[0.5]["comparisons"] == [] and sep[0.5]["intervals"] == {}
+
+
 def test_paired_errors_must_share_seeds_and_samples():
     with pytest.raises(ValueError, match="same seeds and samples"):
         stats.paired_difference(np.zeros((2, 5)), np.zeros((2, 4)), stats.SeedVariance(0.0, 1, 0.0, 1))
