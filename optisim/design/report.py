@@ -160,16 +160,18 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
     learned errors on the box (or on ``scene``), the training variance pooled over them:
     ``{"intervals": {aperture: Interval}, "ranks": {aperture: rank}, "comparisons": [...],
     "sentence": str}``."""
-    from .stats import compare_all, interval, method_sentence, pooled_seed_variance, ranks, separation_sentence
+    from .stats import (common_samples, compare_all, interval, method_sentence, pooled_seed_variance, ranks,
+                        separation_sentence)
 
     out = {}
     where = "" if scene is None else f" on {scene}"
     for focus in sorted({r["focus_distance"] for r in results}):
-        errors = {r["aperture"]: np.asarray(scene_learned(r, scene)["errors_m"]) for r in results
+        errors = {r["aperture"]: np.asarray(scene_learned(r, scene)["errors_m"], dtype=np.float64) for r in results
                   if r["focus_distance"] == focus and scene_learned(r, scene).get("errors_m")}
         shapes = {e.shape for e in errors.values()}
         if len(shapes) > 1:  # configurations computed with other settings cannot pair
             raise ValueError(f"Z_f = {focus:g} m{where}: learned errors of different shapes {sorted(shapes)}")
+        errors = common_samples(errors)
         pooled = pooled_seed_variance(errors)
         comparisons = compare_all(errors, pooled)
         out[focus] = {"intervals": {name: interval(e, pooled) for name, e in errors.items()},

@@ -24,6 +24,7 @@ stages inside a configuration run in that worker).
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 import time
 from pathlib import Path
@@ -219,10 +220,13 @@ def trained_run(config, data: Path, run_dir: Path, progress: bool) -> Path:
 
 
 def errors_summary(errors: np.ndarray, metrics: dict) -> dict:
-    """The L1 of ``errors[seed, sample]`` and the table itself (the interval
-    needs every configuration's seeds: the report adds it)."""
-    return {"l1_m": float(errors.mean()),
-            "l1_pct_of_range": 100 * float(errors.mean()) / metrics["depth_range_m"], "errors_m": errors.tolist(),
+    """The L1 of ``errors[seed, sample]`` over the samples with a valid pixel, and the table
+    itself (null where a sample has none: strict JSON has no NaN; the interval needs every
+    configuration's seeds: the report adds it)."""
+    keep = np.isfinite(errors).all(axis=0)
+    l1 = float(errors[:, keep].mean()) if keep.any() else float("nan")
+    table = [[e if math.isfinite(e) else None for e in row] for row in errors.tolist()]
+    return {"l1_m": l1, "l1_pct_of_range": 100 * l1 / metrics["depth_range_m"], "errors_m": table,
             "baseline_l1_m": metrics["baseline_l1_m"]}
 
 
@@ -366,5 +370,6 @@ def progress_line(result: dict, elapsed: float) -> str:
             f", {k} {v:.0f} s" for k, v in result["seconds"].items() if k != "total")
     learned = result.get("learned")
     l1 = (f"; L1 {100 * learned['l1_m']:.1f} cm (seeds "
-          + ", ".join(f"{100 * v:.1f}" for v in np.mean(learned["errors_m"], axis=1)) + ")" if learned else "")
+          + ", ".join(f"{100 * v:.1f}" for v in np.nanmean(np.asarray(learned["errors_m"], dtype=float), axis=1))
+          + ")" if learned else "")
     return f"{name}: {took}{l1} (elapsed {elapsed / 60:.1f} min)"

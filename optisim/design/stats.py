@@ -69,6 +69,23 @@ def per_seed(errors: np.ndarray) -> np.ndarray:
     return np.atleast_2d(np.asarray(errors, dtype=np.float64)).mean(axis=1)
 
 
+def common_samples(errors: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The tables restricted to the samples with an error for every seed of every configuration.
+
+    A sample without a valid depth pixel has no error (NaN); the scenes are the same for
+    every configuration, so it is left out of all of them and the rest still pair.
+
+        >>> t = common_samples({"a": np.array([[1.0, np.nan, 3.0]]), "b": np.array([[2.0, 2.0, 2.0]])})
+        >>> t["a"].tolist(), t["b"].tolist()
+        ([[1.0, 3.0]], [[2.0, 2.0]])
+    """
+    tables = {name: np.atleast_2d(np.asarray(e, dtype=np.float64)) for name, e in errors.items()}
+    if not tables:
+        return tables
+    keep = np.logical_and.reduce([np.isfinite(e).all(axis=0) for e in tables.values()])
+    return {name: e[:, keep] for name, e in tables.items()}
+
+
 def pooled_seed_variance(errors: dict[str, np.ndarray] | list[np.ndarray]) -> SeedVariance:
     """The seed effects of all configurations (same seeds), split into shared and own.
 

@@ -124,3 +124,34 @@ def test_a_benchmark_without_learned_errors_has_nothing_to_pool_or_separate():
 def test_paired_errors_must_share_seeds_and_samples():
     with pytest.raises(ValueError, match="same seeds and samples"):
         stats.paired_difference(np.zeros((2, 5)), np.zeros((2, 4)), stats.SeedVariance(0.0, 1, 0.0, 1))
+
+
+def test_a_sample_without_a_valid_pixel_is_left_out_of_every_configuration():
+    # the same scenes for every mask: a sample with no valid depth pixel has no error in any
+    import json
+
+    from optisim.design.report import separation
+    from optisim.design.run import errors_summary
+
+    rng = np.random.default_rng(3)
+    errors = simulated(rng, {"a": 0.10, "b": 0.20}, seeds=3, samples=8)
+    holed = {name: e.copy() for name, e in errors.items()}
+    for e in holed.values():
+        e[:, 2] = np.nan
+    summaries = {name: errors_summary(e, {"depth_range_m": 2.0, "baseline_l1_m": 0.5}) for name, e in holed.items()}
+    text = json.dumps(summaries, allow_nan=False)  # strict JSON: the missing sample is null
+    assert json.loads(text)["a"]["errors_m"][0][2] is None
+    assert summaries["a"]["l1_m"] == pytest.approx(np.delete(errors["a"], 2, axis=1).mean())
+    results = [{"aperture": name, "focus_distance": 0.5, "learned": s} for name, s in summaries.items()]
+    sep = separation(results)[0.5]
+    rest = {name: np.delete(e, 2, axis=1) for name, e in errors.items()}
+    pooled = stats.pooled_seed_variance(rest)
+    assert sep["intervals"]["a"] == stats.interval(rest["a"], pooled)
+    assert sep["comparisons"][0].difference == stats.paired_difference(rest["a"], rest["b"], pooled)
+
+
+def test_docstring_examples():
+    import doctest
+
+    result = doctest.testmod(stats, optionflags=doctest.ELLIPSIS)
+    assert result.attempted >= 3 and result.failed == 0, f"{result.failed} of {result.attempted} examples failed"
