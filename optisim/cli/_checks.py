@@ -48,6 +48,8 @@ LIMITS: dict[str, Limit] = {
     "samples": Limit("samples per dataset build", 20_000),
     "dataset_bytes": Limit("of event frames and depth maps per dataset build", 16 * 2**30, "bytes"),
     "sensor_px": Limit("pixels per side of a sensor size guessed from the events", 4096),
+    "bench_training": Limit("training sample passes per aperture benchmark (configurations x seeds x "
+                            "training samples x epochs)", 250_000),
 }
 
 

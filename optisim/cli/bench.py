@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from . import _checks as checks
+
 ORDER = 70
 
 
@@ -39,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="camera TOML (e.g. from optisim calibrate psf); --focus still sets the focus distances")
     a.add_argument("--export-winner", type=Path, default=None, metavar="FILE.stl",
                    help="export the best-ranked aperture as an STL for printing")
+    checks.add_allow_large(a)
     a.set_defaults(func=run_apertures)
 
 
@@ -50,6 +53,13 @@ def bench_settings(args: argparse.Namespace):
         if getattr(args, size, False):
             return getattr(BenchSettings, size)()
     return BenchSettings()
+
+
+def check_cost(settings, configurations: int, allow_large: bool) -> None:
+    """Refuse a benchmark whose networks would train beyond the limit (cached configurations
+    count too: the limit is on the request, as it can be estimated before any work)."""
+    checks.check_limit("bench_training", configurations * settings.training_passes(), allow_large,
+                       f"{configurations} configuration(s) x {settings.seeds} seed(s)")
 
 
 def run_apertures(args: argparse.Namespace) -> int:
@@ -84,6 +94,7 @@ def run_apertures(args: argparse.Namespace) -> int:
 
         settings = dataclasses.replace(settings, camera=from_dict(CameraConfig, load_toml(args.camera),
                                                                   f"{args.camera}: "))
+    check_cost(settings, len(apertures) * len(focuses), args.allow_large)
     mark_output_folder(args.out)
     with make_executor(args.executor, args.workers, args.address) as executor:
         results = run_benchmark(settings, apertures, focuses, args.out, executor)

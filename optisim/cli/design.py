@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from . import _checks as checks
+
 ORDER = 75
 
 #: Most optimisation steps without editing the settings (about 3 hours on 2 CPU cores).
@@ -45,6 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "directory with the same settings reuses its six masks' results")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
+    checks.add_allow_large(a)
     a.set_defaults(func=run_design)
 
 
@@ -117,6 +120,10 @@ def run_design(args: argparse.Namespace) -> int:
     settings = settings_from(args)
     if args.seeds is not None and args.seeds < 1:
         raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
+    if not args.no_bench:
+        from .bench import check_cost
+
+        check_cost(benchmark_settings(args), len(BUILTIN_APERTURES) + 1, args.allow_large)
     out = check_resumable_folder(args.out)
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
     mark_output_folder(out)

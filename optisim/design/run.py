@@ -97,6 +97,17 @@ class BenchSettings:
     """Camera of the PSFs, its focus set per configuration (``--camera``, e.g. a calibrated one);
     its lens goes to the learned part's recipes too, which keep their small sensor."""
 
+    def training_passes(self) -> int:
+        """Training samples one configuration's networks see (seeds x samples x epochs): what
+        the learned part's cost grows with, for the CLI's limit. Zero without it."""
+        if not self.learned:
+            return 0
+        from ..factory.recipe import load_recipe
+        from ..train.config import load_train_config
+
+        samples = load_recipe(self.train_recipe, list(self.train_sets)).samples
+        return self.seeds * samples * load_train_config(self.train_config, list(self.train_config_sets)).epochs
+
     @classmethod
     def quick(cls) -> BenchSettings:
         """A CPU-sized run: 18 configurations in about 15 minutes on 2 cores (README)."""

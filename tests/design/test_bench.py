@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import re
 import shutil
@@ -219,6 +220,26 @@ def test_bad_bench_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("bench", "apertures", "--focus", "near", "--out", tmp_path / "r"), "--focus")
     assert_one_line_error(cli("bench", "apertures", "--seeds", "0", "--out", tmp_path / "r"), "--seeds")
     assert not (tmp_path / "r").exists()
+
+
+def test_a_benchmark_beyond_the_training_limit_is_refused_before_any_work(cli, tmp_path, monkeypatch):
+    from optisim.cli._checks import LIMITS
+    from optisim.design.run import BenchSettings
+
+    # the full settings' six masks at three focus distances: 18 x 3 seeds x 2000 samples x 40 epochs
+    full = BenchSettings()
+    assert full.training_passes() == full.seeds * 2000 * 40
+    result = cli("bench", "apertures", "--out", tmp_path / "r")
+    assert_one_line_error(result, f"{18 * full.training_passes()} training sample passes", "--allow-large")
+    more = cli("bench", "apertures", "--medium", "--seeds", "40", "--focus", "0.5", "--out", tmp_path / "r")
+    assert_one_line_error(more, "6 configuration(s) x 40 seed(s)", "--allow-large")
+    design = cli("design", "aperture", "--bench", "medium", "--seeds", "40", "--out", tmp_path / "d")
+    assert_one_line_error(design, "7 configuration(s) x 40 seed(s)", "--allow-large")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "d").exists()
+    # the sizes the README times stay inside it: the quick six at three focus distances, the medium seven at one
+    limit = LIMITS["bench_training"].default
+    assert 18 * BenchSettings.quick().training_passes() <= limit
+    assert 7 * dataclasses.replace(BenchSettings.medium(), seeds=3).training_passes() <= limit
 
 
 def test_a_partial_seed_run_is_removed_and_nothing_else(tmp_path):
