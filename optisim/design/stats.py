@@ -184,16 +184,26 @@ def ranks(errors: dict[str, np.ndarray], comparisons: list[Comparison]) -> dict[
     return {name: 1 + n for name, n in better.items()}
 
 
+#: Below this many degrees of freedom of the seeds' shared part, the report says why single
+#: intervals are wide (t = 12.7 at 1, 4.3 at 2, 3.2 at 3).
+FEW_DOF = 3
+
+
 def method_sentence(seed_variance: SeedVariance, configurations: int) -> str:
     """How the intervals were made, in words (and what they leave out)."""
     sv = seed_variance
     if sv.shared_dof == 0:
         return ("One training seed: the intervals hold the samples' variance only, not the training's; "
                 "run more seeds (--seeds) for intervals that do.")
-    return (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
+    text = (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
             f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
             f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
             f"({sv.own_dof}).")
+    if sv.shared_dof < FEW_DOF and sv.shared > 0:
+        text += (f" With {sv.shared_dof + 1} seeds the shared part's t is {sps.t.ppf(0.975, sv.shared_dof):.1f}, "
+                 "so a single interval is wide; the paired differences, where that part cancels, are the test "
+                 "to read, and more seeds (--seeds) narrow both.")
+    return text
 
 
 def separation_sentence(comparisons: list[Comparison], unit_scale: float = 100.0, unit: str = "cm") -> str:

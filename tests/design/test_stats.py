@@ -155,3 +155,12 @@ def test_docstring_examples():
 
     result = doctest.testmod(stats, optionflags=doctest.ELLIPSIS)
     assert result.attempted >= 3 and result.failed == 0, f"{result.failed} of {result.attempted} examples failed"
+
+
+def test_the_report_says_when_few_seeds_widen_every_single_interval():
+    rng = np.random.default_rng(5)
+    means = {"a": 0.1, "b": 0.12, "c": 0.15}
+    two, five = (stats.pooled_seed_variance(simulated(rng, means, seeds=n)) for n in (2, 5))
+    assert two.shared_dof == 1 and five.shared_dof == 4
+    assert "shared part's t is 12.7" in stats.method_sentence(two, 3)
+    assert "t is" not in stats.method_sentence(five, 3)
