@@ -155,6 +155,17 @@ def scene_names(results: list[dict]) -> list[str]:
     return list(dict.fromkeys(name for r in results for name in (r.get("learned") or {}).get("scenes") or {}))
 
 
+def sample_sweep(results: list[dict], scene: str | None = None) -> list[float] | None:
+    """The samples' distances where the box benchmark (or ``scene``) is a systematic sweep
+    (the same for every configuration of a benchmark), else None: random scenes."""
+    sweeps = [scene_learned(r, scene).get("sample_distances_m") for r in results if scene_learned(r, scene)]
+    if not sweeps or any(s is None for s in sweeps):
+        return None
+    if any(s != sweeps[0] for s in sweeps):
+        raise ValueError("configurations evaluated on different sweeps of distances cannot pair")
+    return sweeps[0]
+
+
 def separation(results: list[dict], scene: str | None = None) -> dict[float, dict]:
     """Per focus distance, the intervals and paired comparisons of its configurations'
     learned errors on the box (or on ``scene``), the training variance pooled over them:
@@ -171,13 +182,16 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
         shapes = {e.shape for e in errors.values()}
         if len(shapes) > 1:  # configurations computed with other settings cannot pair
             raise ValueError(f"Z_f = {focus:g} m{where}: learned errors of different shapes {sorted(shapes)}")
-        errors = common_samples(errors)
+        keep = common_samples(errors)
+        errors = {name: np.atleast_2d(e)[:, keep] for name, e in errors.items()}
+        sweep = sample_sweep([r for r in results if r["focus_distance"] == focus], scene)
+        sweep = None if sweep is None else np.asarray(sweep, dtype=np.float64)[keep]
         pooled = pooled_seed_variance(errors)
-        comparisons = compare_all(errors, pooled)
-        out[focus] = {"intervals": {name: interval(e, pooled) for name, e in errors.items()},
+        comparisons = compare_all(errors, pooled, sweep)
+        out[focus] = {"intervals": {name: interval(e, pooled, sweep) for name, e in errors.items()},
                       "ranks": ranks(errors, comparisons), "comparisons": comparisons,
                       "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)
-                      + " " + method_sentence(pooled, len(errors))}
+                      + " " + method_sentence(pooled, len(errors), sweep is not None)}
     return out
 
 

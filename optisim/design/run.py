@@ -315,7 +315,7 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     if cached.is_file():
         result = read_json(cached)
         if result.get("key") == key:
-            return {**result, "cached": True, "_dir": str(work)}
+            return {**with_sweeps(result, settings), "cached": True, "_dir": str(work)}
     work.mkdir(parents=True, exist_ok=True)
     t_start = t0 = time.perf_counter()
     psfs, crit = psfs_and_criteria(settings, aperture, focus)
@@ -347,7 +347,31 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
         result["seconds"]["learned"] = round(time.perf_counter() - t0, 1)
     result["seconds"]["total"] = round(time.perf_counter() - t_start, 1)
     write_json(cached, result)
-    return {**result, "cached": False, "_dir": str(work)}
+    return {**with_sweeps(result, settings), "cached": False, "_dir": str(work)}
+
+
+def sweep_distances(recipe_name: str, sets: tuple[str, ...]) -> tuple[str, list[float] | None]:
+    """A benchmark recipe's name, and each sample's distance where it sweeps a list of
+    distances (sample i at ``distances[i % len]``: the box), else None (random scenes)."""
+    from ..factory.recipe import load_recipe
+
+    recipe = load_recipe(recipe_name, list(sets))
+    distances = recipe.scenes.distances
+    return recipe.name, ([float(distances[i % len(distances)]) for i in range(recipe.samples)] if distances else None)
+
+
+def with_sweeps(result: dict, settings: BenchSettings) -> dict:
+    """The result with each learned error table's sample distances (``sample_distances_m``,
+    None for random scenes), for the systematic-sweep intervals of :mod:`.stats`. They follow
+    from the settings alone, so results cached before they were recorded get them too."""
+    learned = result.get("learned")
+    if not learned:
+        return result
+    sweeps = dict(sweep_distances(s.recipe, s.sets) for s in settings.scenes)
+    learned = {**learned, "sample_distances_m": sweep_distances(settings.eval_recipe, settings.eval_sets)[1],
+               "scenes": {name: {**there, "sample_distances_m": sweeps.get(name)}
+                          for name, there in (learned.get("scenes") or {}).items()}}
+    return {**result, "learned": learned}
 
 
 def run_benchmark(settings: BenchSettings, apertures: list[str], focuses: list[float], out_dir: str | Path,

@@ -22,7 +22,11 @@ part, ``seeds - 1`` degrees of freedom) and the residual (the mask's own part,
 ``(configurations - 1) x (seeds - 1)``). The samples' part comes from the seed-averaged
 errors (for a pair, of their differences) per sample. The interval is Student's t with
 Welch-Satterthwaite degrees of freedom on the sum of the parts (random effects; Searle,
-Casella & McCulloch 1992). It is slightly conservative: the shared estimate includes a
+Casella & McCulloch 1992). Where the samples are a systematic sweep (the box at every
+distance of its list) rather than random scenes, the samples' part is the successive-
+difference estimator of systematic sampling along the sweep (:func:`_sample_term`): the
+error's rise with distance is what the benchmark measures, not sampling noise. It is
+slightly conservative: the shared estimate includes a
 share of the own part, and the seed x sample interaction is counted twice. A difference is
 significant at 95 % when its interval excludes zero.
 """
@@ -69,21 +73,17 @@ def per_seed(errors: np.ndarray) -> np.ndarray:
     return np.atleast_2d(np.asarray(errors, dtype=np.float64)).mean(axis=1)
 
 
-def common_samples(errors: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The tables restricted to the samples with an error for every seed of every configuration.
+def common_samples(errors: dict[str, np.ndarray]) -> np.ndarray:
+    """Which samples have an error for every seed of every configuration (a boolean mask).
 
     A sample without a valid depth pixel has no error (NaN); the scenes are the same for
     every configuration, so it is left out of all of them and the rest still pair.
 
-        >>> t = common_samples({"a": np.array([[1.0, np.nan, 3.0]]), "b": np.array([[2.0, 2.0, 2.0]])})
-        >>> t["a"].tolist(), t["b"].tolist()
-        ([[1.0, 3.0]], [[2.0, 2.0]])
+        >>> common_samples({"a": np.array([[1.0, np.nan, 3.0]]), "b": np.array([[2.0, 2.0, 2.0]])}).tolist()
+        [True, False, True]
     """
-    tables = {name: np.atleast_2d(np.asarray(e, dtype=np.float64)) for name, e in errors.items()}
-    if not tables:
-        return tables
-    keep = np.logical_and.reduce([np.isfinite(e).all(axis=0) for e in tables.values()])
-    return {name: e[:, keep] for name, e in tables.items()}
+    tables = [np.atleast_2d(np.asarray(e, dtype=np.float64)) for e in errors.values()]
+    return np.logical_and.reduce([np.isfinite(e).all(axis=0) for e in tables]) if tables else np.ones(0, bool)
 
 
 def pooled_seed_variance(errors: dict[str, np.ndarray] | list[np.ndarray]) -> SeedVariance:
@@ -120,15 +120,30 @@ def _t_interval(mean: float, terms: list[tuple[float, int]]) -> Interval:
     return Interval(mean, mean - half, mean + half)
 
 
-def _sample_term(table: np.ndarray) -> tuple[float, int]:
-    """Variance of the mean from the samples: var over samples of the seed-averaged errors / N."""
+def _sample_term(table: np.ndarray, sweep: np.ndarray | None = None) -> tuple[float, int]:
+    """Variance of the mean from the samples, of the seed-averaged errors per sample.
+
+    Samples drawn at random (clutter, edges): their variance / N. Samples of a systematic
+    sweep (the box at each of its distances, ``sweep`` the samples' distances): the
+    error's change along the sweep is the benchmark, not noise, so the variance is the
+    successive-difference estimator of systematic sampling, sum (e[i+1] - e[i])^2 /
+    (2 (N - 1)) / N in the order of the sweep (Wolter 2007, ch. 8), with 2 (N-1)^2 / (3N - 4)
+    degrees of freedom (its efficiency on random samples, 2/3). It is the within-distance
+    noise plus the sweep's local slope, so still conservative where the error changes fast.
+    """
     by_sample = table.mean(axis=0)
     n = by_sample.size
-    return (float(by_sample.var(ddof=1)) / n, n - 1) if n > 1 else (0.0, 0)
+    if n < 2:
+        return 0.0, 0
+    if sweep is None:
+        return float(by_sample.var(ddof=1)) / n, n - 1
+    steps = np.diff(by_sample[np.argsort(np.asarray(sweep, dtype=np.float64), kind="stable")])
+    return float((steps**2).sum() / (2 * (n - 1))) / n, max(1, round(2 * (n - 1) ** 2 / (3 * n - 4)))
 
 
-def interval(errors: np.ndarray, seed_variance: SeedVariance) -> Interval:
-    """The mean of ``errors[seed, sample]`` with its 95 % interval.
+def interval(errors: np.ndarray, seed_variance: SeedVariance, sweep: np.ndarray | None = None) -> Interval:
+    """The mean of ``errors[seed, sample]`` with its 95 % interval (``sweep``: the samples'
+    distances where they are a systematic sweep, see :func:`_sample_term`).
 
     Example:
         >>> iv = interval(np.full((3, 5), 0.1), SeedVariance(0.0, 2, 0.0, 4))
@@ -138,10 +153,11 @@ def interval(errors: np.ndarray, seed_variance: SeedVariance) -> Interval:
     e = np.atleast_2d(np.asarray(errors, dtype=np.float64))
     mean, seeds, sv = float(e.mean()), e.shape[0], seed_variance
     return _t_interval(mean, [(sv.shared * mean**2 / seeds, sv.shared_dof),
-                              (sv.own * mean**2 / seeds, sv.own_dof), _sample_term(e)])
+                              (sv.own * mean**2 / seeds, sv.own_dof), _sample_term(e, sweep)])
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray, seed_variance: SeedVariance) -> Interval:
+def paired_difference(a: np.ndarray, b: np.ndarray, seed_variance: SeedVariance,
+                      sweep: np.ndarray | None = None) -> Interval:
     """Mean of ``a - b`` (same seeds, same samples) and its 95 % paired interval: the shared
     seed effect cancels but for the two means' difference; both own effects remain."""
     a, b = (np.atleast_2d(np.asarray(x, dtype=np.float64)) for x in (a, b))
@@ -149,7 +165,8 @@ def paired_difference(a: np.ndarray, b: np.ndarray, seed_variance: SeedVariance)
         raise ValueError(f"paired errors need the same seeds and samples, got {a.shape} and {b.shape}")
     ma, mb, seeds, sv = float(a.mean()), float(b.mean()), a.shape[0], seed_variance
     return _t_interval(ma - mb, [(sv.shared * (ma - mb) ** 2 / seeds, sv.shared_dof),
-                                 (sv.own * (ma**2 + mb**2) / seeds, sv.own_dof), _sample_term(a - b)])
+                                 (sv.own * (ma**2 + mb**2) / seeds, sv.own_dof),
+                                 _sample_term(a - b, sweep)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,11 +182,12 @@ class Comparison:
         return self.difference.excludes_zero()
 
 
-def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | None = None) -> list[Comparison]:
+def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | None = None,
+                sweep: np.ndarray | None = None) -> list[Comparison]:
     """Every pair of configurations, in the order given (seed variance pooled over all of them
-    unless given)."""
+    unless given; ``sweep`` as in :func:`interval`)."""
     sv = pooled_seed_variance(errors) if seed_variance is None else seed_variance
-    return [Comparison(a, b, paired_difference(errors[a], errors[b], sv))
+    return [Comparison(a, b, paired_difference(errors[a], errors[b], sv, sweep))
             for a, b in itertools.combinations(errors, 2)]
 
 
@@ -189,12 +207,15 @@ def ranks(errors: dict[str, np.ndarray], comparisons: list[Comparison]) -> dict[
 FEW_DOF = 3
 
 
-def method_sentence(seed_variance: SeedVariance, configurations: int) -> str:
-    """How the intervals were made, in words (and what they leave out)."""
+def method_sentence(seed_variance: SeedVariance, configurations: int, sweep: bool = False) -> str:
+    """How the intervals were made, in words (and what they leave out); ``sweep``: the
+    samples are a systematic sweep of distances."""
     sv = seed_variance
+    samples = (" The samples are a sweep of distances, so their part is the successive-difference estimator "
+               "along it (systematic sampling), not their spread." if sweep else "")
     if sv.shared_dof == 0:
         return ("One training seed: the intervals hold the samples' variance only, not the training's; "
-                "run more seeds (--seeds) for intervals that do.")
+                "run more seeds (--seeds) for intervals that do." + samples)
     text = (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
             f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
             f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
@@ -203,7 +224,7 @@ def method_sentence(seed_variance: SeedVariance, configurations: int) -> str:
         text += (f" With {sv.shared_dof + 1} seeds the shared part's t is {sps.t.ppf(0.975, sv.shared_dof):.1f}, "
                  "so a single interval is wide; the paired differences, where that part cancels, are the test "
                  "to read, and more seeds (--seeds) narrow both.")
-    return text
+    return text + samples
 
 
 def separation_sentence(comparisons: list[Comparison], unit_scale: float = 100.0, unit: str = "cm") -> str:

@@ -164,3 +164,67 @@ def test_the_report_says_when_few_seeds_widen_every_single_interval():
     assert two.shared_dof == 1 and five.shared_dof == 4
     assert "shared part's t is 12.7" in stats.method_sentence(two, 3)
     assert "t is" not in stats.method_sentence(five, 3)
+
+
+def swept(rng, means, seeds=3, distances=np.round(np.arange(0.5, 2.51, 0.1), 2), shared_sd=0.07, own_sd=0.08,
+          noise_sd=0.25):
+    """errors[seed, sample] on a sweep of distances (the box benchmark): each mask's error
+    rises with distance (the benchmark itself, the same sweep every run), times a seed's
+    effects, times each sample's own noise (render, events, how the net reads it)."""
+    rise = 0.4 + distances**2
+    rise = rise / rise.mean()  # mean one over the sweep: the true L1 is the mask's mean
+    shared = rng.normal(0, shared_sd, (seeds, 1))
+    return {name: mean * rise * (1 + shared + rng.normal(0, own_sd, (seeds, 1)))
+            * (1 + rng.normal(0, noise_sd, (1, distances.size))) * (1 + rng.normal(0, 0.05, (seeds, distances.size)))
+            for name, mean in means.items()}, distances
+
+
+def test_a_sweep_of_distances_gets_intervals_that_cover_and_are_narrower_than_random_samples_would_give():
+    # the rise with distance is the same in every rerun: it is not sampling noise
+    rng = np.random.default_rng(7)
+    means = {f"m{k}": 0.1 + 0.02 * k for k in range(6)}
+    covered = total = 0
+    widths = {"sweep": [], "random": []}
+    for _ in range(300):
+        errors, distances = swept(rng, means)
+        pooled = stats.pooled_seed_variance(errors)
+        for name, e in errors.items():
+            iv = stats.interval(e, pooled, distances)
+            covered += iv.low <= means[name] <= iv.high
+            total += 1
+            widths["sweep"].append(iv.high - iv.low)
+            random = stats.interval(e, pooled)
+            widths["random"].append(random.high - random.low)
+    assert 0.90 <= covered / total <= 0.99
+    assert np.mean(widths["sweep"]) < 0.85 * np.mean(widths["random"])
+    # the order of the sweep, not the order of the table, is what counts
+    errors, distances = swept(rng, means)
+    order = rng.permutation(distances.size)
+    pooled = stats.pooled_seed_variance(errors)
+    assert stats.interval(errors["m0"], pooled, distances) == stats.interval(errors["m0"][:, order], pooled,
+                                                                             distances[order])
+
+
+def test_equal_masks_on_a_sweep_are_rarely_called_different():
+    rng = np.random.default_rng(8)
+    means = {f"m{k}": 0.1 for k in range(6)}
+    separated = total = 0
+    for _ in range(200):
+        errors, distances = swept(rng, means)
+        comparisons = stats.compare_all(errors, sweep=distances)
+        separated += sum(c.separated for c in comparisons)
+        total += len(comparisons)
+    assert separated / total <= 0.07
+
+
+def test_the_box_sweep_comes_from_the_recipe_and_random_scenes_have_none():
+    from optisim.design.run import BenchSettings, sweep_distances, with_sweeps
+
+    medium = BenchSettings.medium()
+    name, box = sweep_distances(medium.eval_recipe, medium.eval_sets)
+    assert name == "box_obstacle_eval" and box == pytest.approx(np.round(np.arange(0.5, 2.51, 0.1), 2))
+    assert sweep_distances("box_obstacle_eval", ())[1] == box * 2  # the full set: every distance twice
+    cached = {"aperture": "w", "focus_distance": 0.5,  # a result cached before sweeps were recorded
+              "learned": {"errors_m": [[0.1] * 21], "scenes": {"clutter_eval": {"errors_m": [[0.2] * 16]}}}}
+    learned = with_sweeps(cached, medium)["learned"]
+    assert learned["sample_distances_m"] == box and learned["scenes"]["clutter_eval"]["sample_distances_m"] is None
