@@ -185,6 +185,8 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
         keep = common_samples(errors)
         errors = {name: np.atleast_2d(e)[:, keep] for name, e in errors.items()}
         sweep = sample_sweep([r for r in results if r["focus_distance"] == focus], scene)
+        if sweep is not None and len(sweep) != keep.size:
+            raise ValueError(f"Z_f = {focus:g} m{where}: {len(sweep)} sweep distances for {keep.size} samples")
         sweep = None if sweep is None else np.asarray(sweep, dtype=np.float64)[keep]
         pooled = pooled_seed_variance(errors)
         comparisons = compare_all(errors, pooled, sweep)
