@@ -87,7 +87,8 @@ def stage_render(out: Path, smoke: bool, variants: list[str], reference: Path | 
                                         "--preset", preset, "--spp", spp, "--set", f'render.renderer="{renderer}"',
                                         "--out", paths[label], timeout=240, log=log)
             row[label] = {"ok": ok, "seconds": round(seconds, 2), **({} if ok else {"error": tail})}
-            paths[label].with_name(paths[label].stem + "_depth.exr").unlink(missing_ok=True)  # unused, and it travels
+            if ok:  # the command wrote it (it refuses to overwrite): unused here, and it would travel
+                paths[label].with_name(paths[label].stem + "_depth.exr").unlink()
         if reference is not None:
             paths["llvm"], row["llvm"] = reference / f"render_{renderer}_llvm.exr", {"ok": True, "from": str(reference)}
         if all(row.get(v, {}).get("ok") for v in ("llvm", "cuda")):
