@@ -16,6 +16,7 @@ moment leaves only valid shards, and ``--resume`` picks up the rest.
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -121,6 +122,19 @@ def manifest(recipe: Recipe, shards: dict[int, dict], bank: str | None) -> dict:
     }
 
 
+def same_recipe(previous: dict, recipe: Recipe) -> bool:
+    """Whether a dataset's manifest was built from ``recipe``: the same hash, or the same
+    recipe naming a mask file of the same bytes at another path (moved or renamed since)."""
+    if previous.get("recipe_hash") == recipe_hash(recipe):
+        return True
+    from ..apertures import load_aperture
+
+    ours = json.loads(json.dumps(to_dict(recipe)))  # as the manifest stores it (lists, not tuples)
+    theirs = previous.get("recipe") or {}
+    return ({**theirs, "aperture": None} == {**ours, "aperture": None} and previous.get("version") == __version__
+            and previous.get("aperture_sha256") == load_aperture(recipe.aperture).sha256)
+
+
 def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]:
     """Shards already built and intact (for ``--resume``); refuse to mix recipes."""
     entries = [p for p in out.iterdir() if not p.name.startswith(".")] if out.is_dir() else []
@@ -132,7 +146,7 @@ def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]
     if not path.is_file():
         raise OptisimError(f"{out}: has files but no manifest.json; it is not a dataset this recipe can resume")
     previous = read_json(path)
-    if previous.get("recipe_hash") != recipe_hash(recipe):
+    if not same_recipe(previous, recipe):
         raise OptisimError(f"{out}: was built from another recipe (hash {str(previous.get('recipe_hash'))[:12]}); "
                            "use a new directory")
     done = {}

@@ -175,6 +175,31 @@ def test_resume_refuses_another_recipe(reference, tmp_path):
         build(recipe, copy, LocalExecutor(1))
 
 
+def test_a_mask_file_moved_since_resumes_its_dataset_and_other_bytes_do_not(tmp_path):
+    from optisim.apertures import load_aperture
+    from optisim.errors import OptisimError
+
+    first = tmp_path / "a" / "mine.svg"
+    first.parent.mkdir()
+    first.write_bytes((REPO / "apertures" / "w.svg").read_bytes())
+    out = tmp_path / "ds"
+    built = build(load_recipe("quick", TINY + [f'aperture="{first}"']), out, LocalExecutor(1))
+    moved = tmp_path / "b" / "renamed.svg"
+    moved.parent.mkdir()
+    first.rename(moved)
+    written = {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.h5")}
+    again = build(load_recipe("quick", TINY + [f'aperture="{moved}"']), out, LocalExecutor(1), resume=True)
+    assert shard_hashes(again) == shard_hashes(built)  # the shards taken up, none rebuilt
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.h5")} == written
+    assert again["recipe"]["aperture"] == str(moved)
+    other = tmp_path / "c" / "other.svg"
+    other.parent.mkdir()
+    other.write_bytes((REPO / "apertures" / "zhou2.svg").read_bytes())
+    assert load_aperture(str(other)).sha256 != load_aperture(str(moved)).sha256
+    with pytest.raises(OptisimError, match="another recipe"):
+        build(load_recipe("quick", TINY + [f'aperture="{other}"']), out, LocalExecutor(1), resume=True)
+
+
 def test_resume_rebuilds_a_corrupted_shard(reference, tmp_path):
     recipe, out, manifest = reference
     copy = tmp_path / "copy"
