@@ -166,7 +166,7 @@ def run(args: argparse.Namespace, work: Path) -> int:
               "cpu_count": os.cpu_count(), "smoke": args.smoke}
     stages = args.stages.split(",")
     if "doctor" in stages:
-        ok, _, tail = optisim("doctor", timeout=120, log=log)
+        _, _, tail = optisim("doctor", timeout=120, log=log)
         report["doctor"] = tail
     if "render" in stages:
         report["render"] = stage_render(work, args.smoke, args.variants.split(","), args.reference, log)
@@ -178,7 +178,12 @@ def run(args: argparse.Namespace, work: Path) -> int:
     (args.out / "cuda.log").write_text("\n".join(log))
     print("\n".join(log))
     print(json.dumps(report, indent=2))
-    return 1 if "'ok': False" in str(report) else 0
+    return 1 if failed(report) else 0
+
+
+def failed(node) -> bool:
+    """Whether any stage of the report, at any depth, did not succeed."""
+    return isinstance(node, dict) and (node.get("ok") is False or any(failed(v) for v in node.values()))
 
 
 if __name__ == "__main__":

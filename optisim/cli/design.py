@@ -120,10 +120,11 @@ def run_design(args: argparse.Namespace) -> int:
     settings = settings_from(args)
     if args.seeds is not None and args.seeds < 1:
         raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
+    bench = benchmark_settings(args)
     if not args.no_bench:
         from .bench import check_cost
 
-        check_cost(benchmark_settings(args), len(BUILTIN_APERTURES) + 1, args.allow_large)
+        check_cost(bench, len(BUILTIN_APERTURES) + 1, args.allow_large)
     out = check_resumable_folder(args.out)
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
     mark_output_folder(out)
@@ -154,7 +155,6 @@ def run_design(args: argparse.Namespace) -> int:
     from ..design.run import run_benchmark
     from ..factory.executors import make_executor
 
-    bench = benchmark_settings(args)
     apertures = [*BUILTIN_APERTURES, str(paths["svg"])]
     mark_output_folder(bench_out)
     with make_executor("local", args.workers, None) as executor:

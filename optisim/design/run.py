@@ -234,7 +234,9 @@ def errors_summary(errors: np.ndarray, metrics: dict) -> dict:
     """The L1 of ``errors[seed, sample]`` over the samples with a valid pixel, and the table
     itself (null where a sample has none: strict JSON has no NaN; the interval needs every
     configuration's seeds: the report adds it)."""
-    keep = np.isfinite(errors).all(axis=0)
+    from .stats import common_samples
+
+    keep = common_samples({"": errors})
     l1 = float(errors[:, keep].mean()) if keep.any() else float("nan")
     table = [[e if math.isfinite(e) else None for e in row] for row in errors.tolist()]
     return {"l1_m": l1, "l1_pct_of_range": 100 * l1 / metrics["depth_range_m"], "errors_m": table,

@@ -26,9 +26,9 @@ Casella & McCulloch 1992). Where the samples are a systematic sweep (the box at 
 distance of its list) rather than random scenes, the samples' part is the successive-
 difference estimator of systematic sampling along the sweep (:func:`_sample_term`): the
 error's rise with distance is what the benchmark measures, not sampling noise. It is
-slightly conservative: the shared estimate includes a
-share of the own part, and the seed x sample interaction is counted twice. A difference is
-significant at 95 % when its interval excludes zero.
+slightly conservative: the shared estimate includes a share of the own part, and the
+seed x sample interaction is counted twice. A difference is significant at 95 % when its
+interval excludes zero.
 """
 
 from __future__ import annotations
