@@ -146,11 +146,15 @@ def config_name(aperture, focus: float) -> str:
     """A configuration's folder: the aperture's name (for a file, with the start of its
     sha256, so two masks of one name, such as every design's ``mask.svg``, never share a
     folder) and Z_f."""
+    name = aperture.name if is_builtin(aperture) else f"{aperture.name}-{aperture.sha256[:8]}"
+    return f"{name}_zf{focus:.2f}"
+
+
+def is_builtin(aperture) -> bool:
+    """One of the paper's six masks, as shipped (not a file that shares a name with one)."""
     from ..apertures import BUILTIN_APERTURES, aperture_dir
 
-    builtin = aperture.name in BUILTIN_APERTURES and Path(aperture.source).parent == aperture_dir()
-    name = aperture.name if builtin else f"{aperture.name}-{aperture.sha256[:8]}"
-    return f"{name}_zf{focus:.2f}"
+    return aperture.name in BUILTIN_APERTURES and Path(aperture.source).parent == aperture_dir()
 
 
 def config_key(settings: BenchSettings, aperture, focus: float) -> str:
@@ -384,9 +388,7 @@ def run_benchmark(settings: BenchSettings, apertures: list[str], focuses: list[f
 
     if not apertures or not focuses:
         raise OptisimError("the benchmark needs at least one aperture and one focus distance")
-    names = [load_aperture(a).name for a in apertures]
-    if len(set(names)) != len(names):
-        raise OptisimError(f"apertures with the same name would share results: {', '.join(names)}")
+    labels = aperture_labels([load_aperture(a) for a in apertures])
     tasks = [(settings, a, f, str(out_dir)) for a in apertures for f in focuses]
     start = time.perf_counter()
     with bar(total=len(tasks), desc="configurations", unit="config", enabled=progress) as b:
@@ -394,7 +396,22 @@ def run_benchmark(settings: BenchSettings, apertures: list[str], focuses: list[f
             b.update()
             b.write(progress_line(result, time.perf_counter() - start))
 
-        return executor.run(run_config, tasks, done)
+        results = executor.run(run_config, tasks, done)
+    return [{**r, "aperture": labels[i // len(focuses)]} for i, r in enumerate(results)]
+
+
+def aperture_labels(apertures: list) -> list[str]:
+    """Each aperture's name in the report: its name, or, where masks of other content share
+    it (every design writes ``mask.svg``), the name and the start of its sha256, as its
+    configuration folder. The same mask twice is refused: it would be compared with itself."""
+    by_sha: dict[str, str] = {}
+    for a in apertures:
+        if a.sha256 in by_sha:
+            raise OptisimError(f"the same mask was given twice: {by_sha[a.sha256]} and {a.source}")
+        by_sha[a.sha256] = a.source
+    names = [a.name for a in apertures]
+    return [a.name if names.count(a.name) == 1 or is_builtin(a) else f"{a.name}-{a.sha256[:8]}"
+            for a in apertures]
 
 
 def progress_line(result: dict, elapsed: float) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import pathlib
 import re
 import shutil
 import subprocess
@@ -109,6 +110,41 @@ def test_masks_of_one_name_get_folders_of_their_own(tmp_path):
     copy.write_bytes(first.read_bytes())
     assert config_name(load_aperture(copy), 0.5) == names[0]  # the same mask: the same folder, its cache
     assert config_name(load_aperture("w"), 0.5) == "w_zf0.50"
+
+
+def test_two_designs_of_one_name_share_a_benchmark(tmp_path):
+    # each design's mask.svg keeps a label of its own in the report; the same mask twice is refused
+    from optisim.design.run import BenchSettings, run_benchmark
+    from optisim.errors import OptisimError
+
+    paths = []
+    for folder, width in (("a", 2), ("b", 3), ("c", 2)):
+        path = tmp_path / folder / "mask.svg"
+        path.parent.mkdir()
+        path.write_text('<svg xmlns="http://www.w3.org/2000/svg" viewBox="-4.5 -4.5 9 9" width="9mm" '
+                        f'height="9mm"><rect x="-1" y="-1" width="{width}" height="2" fill="white"/></svg>')
+        paths.append(str(path))
+    (tmp_path / "w.svg").write_bytes(pathlib.Path(load_aperture("pinhole").source).read_bytes())
+
+    class Recorder:  # stands in for the executor: one result per task, in order
+        def run(self, fn, tasks, on_done):
+            return [{"aperture": load_aperture(a).name, "aperture_source": a, "focus_distance": f}
+                    for _, a, f, _ in tasks]
+
+    settings = BenchSettings.tiny()
+    results = run_benchmark(settings, ["w", *paths[:2], str(tmp_path / "w.svg")], [0.5, 0.75], tmp_path / "out",
+                            Recorder(), progress=False)
+    sha = {p: load_aperture(p).sha256[:8] for p in paths}
+    assert [(r["aperture"], r["focus_distance"]) for r in results] == [
+        ("w", 0.5), ("w", 0.75), (f"mask-{sha[paths[0]]}", 0.5), (f"mask-{sha[paths[0]]}", 0.75),
+        (f"mask-{sha[paths[1]]}", 0.5), (f"mask-{sha[paths[1]]}", 0.75),
+        (f"w-{load_aperture(tmp_path / 'w.svg').sha256[:8]}", 0.5),
+        (f"w-{load_aperture(tmp_path / 'w.svg').sha256[:8]}", 0.75)]  # a file named w is not the built-in
+    assert all(r["aperture_source"] == a for r, a in zip(results[::2], ["w", *paths[:2]]))
+    one = run_benchmark(settings, [paths[0]], [0.5], tmp_path / "out", Recorder(), progress=False)
+    assert one[0]["aperture"] == "mask"  # alone, a design keeps its name
+    with pytest.raises(OptisimError, match="the same mask was given twice"):
+        run_benchmark(settings, [paths[0], paths[2]], [0.5], tmp_path / "out", Recorder(), progress=False)
 
 
 @pytest.mark.slow
