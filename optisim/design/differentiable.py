@@ -189,9 +189,13 @@ def expected_counts(frames: torch.Tensor, config: EmulatorConfig) -> torch.Tenso
 def coded_frames(sharp: torch.Tensor, psfs: torch.Tensor, open_fraction: torch.Tensor) -> torch.Tensor:
     """Sharp frames (K, T, H, W) of walls at K depths, each convolved with its depth's PSF
     (K, s, s) and scaled by the open fraction: the factory's coded image, by FFT."""
+    from scipy.fft import next_fast_len
+
     k, t, h, w = sharp.shape
     s = psfs.shape[-1]
-    ph, pw = h + s - 1, w + s - 1
+    # any length from h + s - 1 on gives the linear convolution; one of small primes is
+    # a quarter faster than, say, 410 = 2 x 5 x 41
+    ph, pw = next_fast_len(h + s - 1, real=True), next_fast_len(w + s - 1, real=True)
     spectrum = torch.fft.rfft2(sharp.to(psfs.dtype), s=(ph, pw))
     kernel = torch.fft.rfft2(psfs, s=(ph, pw))[:, None]
     full = torch.fft.irfft2(spectrum * kernel, s=(ph, pw))
