@@ -90,6 +90,21 @@ def test_design_aperture_writes_a_printable_mask_and_its_pictures(cli, tmp_path)
     assert layers == 3 and volume == pytest.approx(mesh.volume, rel=0.12)
 
 
+@pytest.mark.slow
+def test_a_design_is_reproduced_by_its_seed(cli, tmp_path):
+    # a mask the README measured must come back from its command: the seed fixes the start,
+    # the layouts and the network, and nothing else varies
+    runs = {}
+    for name, seed in (("a", "0"), ("b", "0"), ("c", "1")):
+        result = cli("design", "aperture", "--out", tmp_path / name, "--tiny", "--init", "random", "--seed", seed,
+                     "--no-bench")
+        assert result.code == 0, result.err
+        runs[name] = ((tmp_path / name / "mask.svg").read_bytes(),
+                      [r["l1_m"] for r in json.loads((tmp_path / name / "design.json").read_text())["losses"]])
+    assert runs["a"] == runs["b"]
+    assert runs["a"][1] != runs["c"][1] and runs["a"][0] != runs["c"][0]
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
