@@ -93,8 +93,8 @@ def test_design_aperture_writes_a_printable_mask_and_its_pictures(cli, tmp_path)
 @pytest.mark.slow
 def test_a_design_is_reproduced_by_its_seed(cli, tmp_path):
     # a mask must come back from its command: the seed fixes the start, the layouts and the
-    # network (on the same thread count: torch's reductions split by threads, and over
-    # hundreds of steps last-bit differences can flip a cell)
+    # network (on one machine and installation: another CPU or library build rounds
+    # differently, and over hundreds of steps a last-bit difference can flip a cell)
     runs = {}
     for name, seed in (("a", "0"), ("b", "0"), ("c", "1")):
         result = cli("design", "aperture", "--out", tmp_path / name, "--tiny", "--init", "random", "--seed", seed,
