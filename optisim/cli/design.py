@@ -27,12 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--focus", type=float, default=0.5, help="focus distance Z_f in metres (default 0.5)")
     a.add_argument("--depths", default="0.5:2.5", help="design depth range MIN:MAX in metres (default 0.5:2.5)")
     a.add_argument("--out", required=True, type=Path, help="output directory")
-    a.add_argument("--init", choices=["w", "levin", "random"], default="w", help="starting mask (default w)")
+    a.add_argument("--init", choices=["random", "w", "levin"], default="random",
+                   help="starting mask (default random)")
     shape = a.add_mutually_exclusive_group()
     shape.add_argument("--grid", type=int, default=13, help="cells per side of the mask grid (default 13)")
     shape.add_argument("--free", action="store_true", help="free-form: cells one nozzle wide (21 x 21 at 0.4 mm)")
     a.add_argument("--seed", type=int, default=0, help="seeds the start, the layouts and the network")
-    a.add_argument("--steps", type=int, default=None, help="optimisation steps (default 400; 6000 with --gpu)")
+    a.add_argument("--steps", type=int, default=None, help="optimisation steps (default 800; 6000 with --gpu)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -128,7 +129,9 @@ def run_design(args: argparse.Namespace) -> int:
     out = check_resumable_folder(args.out)
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
     mark_output_folder(out)
-    torch.set_num_threads(1 if not torch.cuda.is_available() else torch.get_num_threads())
+    # every core: the walls' FFTs take 1.45x less on 2 than on 1; the thread count fixes the
+    # order of the sums, so a design repeats on one machine
+    torch.set_num_threads(os.cpu_count() or 1)
     recipe = wall_recipe(settings)
     renders = settings.depth_count * settings.phases
     print(f"design: {settings.grid} x {settings.grid} grid from {settings.init}, Z_f = {settings.focus:g} m, "

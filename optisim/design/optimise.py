@@ -50,8 +50,10 @@ class DesignSettings:
     """Farthest depth of the design range, metres."""
     grid: int = 13
     """Cells per side of the mask grid (``free`` sets one nozzle per cell)."""
-    init: str = "w"
-    """Starting mask: ``w``, ``levin`` (rastered onto the grid) or ``random``."""
+    init: str = "random"
+    """Starting mask: ``random`` (each allowed cell open with probability 1/2), or ``w`` or
+    ``levin`` (rastered onto the grid). From random the optimiser found masks below the W on
+    every scene of the medium benchmark; from the W, the W with its middle thinned (README)."""
     seed: int = 0
     """Seeds the initial logits, the layouts and the network."""
     depth_count: int = 6
@@ -60,8 +62,9 @@ class DesignSettings:
     """Motion windows per wall depth (different dot positions in time)."""
     sharp_spp: int = 8
     """Paths per pixel of the sharp (pinhole) wall frames."""
-    steps: int = 400
-    """Optimiser steps (mask and network together)."""
+    steps: int = 800
+    """Optimiser steps (mask and network together): from random, the mask settles by step
+    800 of 1600."""
     warmup_steps: int = 80
     """Steps that train the network alone on the initial mask first."""
     batch: int = 4

@@ -29,7 +29,7 @@ def test_allowed_cells_keep_a_rim_one_nozzle_wide():
 
 def test_the_start_is_the_initial_mask_with_logits_a_consistent_gradient_can_flip():
     settings = optimise.DesignSettings()
-    start = mask_grid.initial_grid(settings.init, 13, settings.nozzle_mm)
+    start = mask_grid.initial_grid("w", 13, settings.nozzle_mm)  # a start with grey cells on its strokes
     logits = mask_grid.to_logits(start, settings.start_logit, np.random.default_rng(0))
     clear = np.abs(2 * start - 1) > 0.5  # cells the noise cannot flip: wholly open or opaque, mostly
     assert clear.sum() > 100 and np.array_equal((logits > 0)[clear], (start > 0.5)[clear])
