@@ -146,15 +146,15 @@ def config_name(aperture, focus: float) -> str:
     """A configuration's folder: the aperture's name (for a file, with the start of its
     sha256, so two masks of one name, such as every design's ``mask.svg``, never share a
     folder) and Z_f."""
-    name = aperture.name if is_builtin(aperture) else f"{aperture.name}-{aperture.sha256[:8]}"
-    return f"{name}_zf{focus:.2f}"
+    return f"{unique_name(aperture)}_zf{focus:.2f}"
 
 
-def is_builtin(aperture) -> bool:
-    """One of the paper's six masks, as shipped (not a file that shares a name with one)."""
+def unique_name(aperture) -> str:
+    """A built-in's name, or a file's stem and the start of its sha256."""
     from ..apertures import BUILTIN_APERTURES, aperture_dir
 
-    return aperture.name in BUILTIN_APERTURES and Path(aperture.source).parent == aperture_dir()
+    builtin = aperture.name in BUILTIN_APERTURES and Path(aperture.source).parent == aperture_dir()
+    return aperture.name if builtin else f"{aperture.name}-{aperture.sha256[:8]}"
 
 
 def config_key(settings: BenchSettings, aperture, focus: float) -> str:
@@ -410,8 +410,7 @@ def aperture_labels(apertures: list) -> list[str]:
             raise OptisimError(f"the same mask was given twice: {by_sha[a.sha256]} and {a.source}")
         by_sha[a.sha256] = a.source
     names = [a.name for a in apertures]
-    return [a.name if names.count(a.name) == 1 or is_builtin(a) else f"{a.name}-{a.sha256[:8]}"
-            for a in apertures]
+    return [a.name if names.count(a.name) == 1 else unique_name(a) for a in apertures]
 
 
 def progress_line(result: dict, elapsed: float) -> str:
