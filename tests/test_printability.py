@@ -15,8 +15,12 @@ from optisim.apertures import check_printability, load_aperture
 from optisim.apertures.printability import contact_points
 from optisim.errors import OptisimError
 
+from conftest import REPO
 from slicer import printed, sliced
 from test_apertures import CELL, reference_grids, write_svg
+
+# Masks designed by ``optisim design aperture`` and kept in the repository (README, Results)
+DESIGNED = sorted((REPO / "apertures" / "designed").glob("*.svg"))
 
 
 def mask(tmp_path, body: str, name: str = "mask.svg"):
@@ -138,8 +142,24 @@ def test_contact_points_of_a_checkerboard(tmp_path):
     assert contact_points(load_aperture("zhou2").open_region) == []
 
 
+def test_designed_masks_meet_the_constraints_they_were_designed_under():
+    """What the design's projection guarantees: printable at the 0.4 mm nozzle, at least
+    15 % of the disc open, and not centrosymmetric (their depth range crosses focus)."""
+    from optisim.design.optimise import DesignSettings
+    from optisim.design.symmetry import tells_front_from_back
+
+    assert DESIGNED, "apertures/designed/ holds no mask"
+    for path in DESIGNED:
+        aperture = load_aperture(path)
+        report = check_printability(aperture, DesignSettings.nozzle_mm)
+        assert report.printable, f"{path.name}: {report.summary()}"
+        assert aperture.open_fraction >= DesignSettings.min_open_fraction
+        assert tells_front_from_back(aperture.raster(256))
+
+
 @pytest.mark.parametrize("name, force", [("pinhole", False), ("zhou2", False), ("w", False),
-                                         ("zhou1", True), ("levin", True)])
+                                         ("zhou1", True), ("levin", True),
+                                         *(pytest.param(str(path), False, id=f"designed-{path.stem}") for path in DESIGNED)])
 def test_exported_masks_slice_in_a_standard_slicer(tmp_path, name, force):
     """The STL a user prints, through PrusaSlicer: every layer of the 0.3 mm disc is
     printed, the filament it lays down is the mesh's volume (no feature dropped as too
