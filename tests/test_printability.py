@@ -7,6 +7,7 @@ grids are checked against the diagonal contacts found in the published patterns.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,7 +167,7 @@ def test_exported_masks_slice_in_a_standard_slicer(tmp_path, name, force):
     thin or lost to a broken mesh), and the print spans the 9 mm disc."""
     from optisim.apertures import export_stl
 
-    stl = tmp_path / f"{name}.stl"
+    stl = tmp_path / f"{Path(name).stem}.stl"
     mesh = export_stl(load_aperture(name), stl, diameter_mm=9.0, thickness_mm=0.3, force=force)
     layers, volume, width, height = printed(sliced(stl, tmp_path))
     assert layers == 3
