@@ -46,7 +46,7 @@ from torch.utils.data import Dataset
 
 from ..config import require
 from ..errors import OptisimError
-from ..io import read_json, sha256_file
+from ..io import read_json, sha256_file, stable_hash
 from .shard import FORMAT as SHARD_FORMAT
 
 #: The manifest format this reader understands.
@@ -150,6 +150,18 @@ def read_manifest(root: str | Path) -> dict[str, Any]:
 def manifest_sha256(root: str | Path) -> str:
     """sha256 of ``manifest.json``, which lists every shard's checksum: the dataset's identity."""
     return sha256_file(Path(root) / "manifest.json")
+
+
+def samples_sha256(root: str | Path) -> str | None:
+    """sha256 of the shards' sample counts and checksums, in order: the samples themselves.
+
+    A dataset taken up with its mask at another path (``dataset build --resume``) gets a new
+    manifest, since its recipe names the path, but keeps every shard; this is what stays.
+    None where a shard lists no checksum."""
+    shards = read_manifest(root)["shards"]
+    if any(not isinstance(entry.get("sha256"), str) for entry in shards):
+        return None
+    return stable_hash([[entry["samples"], entry["sha256"]] for entry in shards])
 
 
 def split_mask(n: int, split: Literal["train", "val"] | None, val_fraction: float) -> np.ndarray:

@@ -21,7 +21,7 @@ from torch.utils.data import DataLoader
 
 from ..config import to_dict
 from ..errors import OptisimError
-from ..factory.dataset import EventDepthDataset, manifest_sha256, trained_range
+from ..factory.dataset import EventDepthDataset, manifest_sha256, samples_sha256, trained_range
 from ..io import atomic_path, ensure_writable_dir, read_json, write_json
 from ..progress import progress as progress_bar
 from .checkpoint import CHECKPOINT, CONFIG, RUN, RUN_FORMAT, differences, load_checkpoint, save_checkpoint
@@ -85,7 +85,17 @@ def mean_valid_depth(dataset: EventDepthDataset, progress: bool = False) -> floa
 
 def _data_record(dataset: EventDepthDataset) -> dict[str, Any]:
     return {"path": str(dataset.root.resolve()), "manifest_sha256": manifest_sha256(dataset.root),
-            "recipe_hash": dataset.manifest.get("recipe_hash"), "samples": len(dataset)}
+            "samples_sha256": samples_sha256(dataset.root), "recipe_hash": dataset.manifest.get("recipe_hash"),
+            "samples": len(dataset)}
+
+
+def _same_data(recorded: dict[str, Any], current: dict[str, Any]) -> bool:
+    """Whether a run's recorded training data is ``current``: the same samples where both
+    records hold their checksum (a dataset whose mask has moved since is the same data, and
+    its networks are not trained again), else the same manifest."""
+    if recorded.get("samples_sha256") and current.get("samples_sha256"):
+        return recorded["samples_sha256"] == current["samples_sha256"]
+    return recorded["manifest_sha256"] == current["manifest_sha256"]
 
 
 def _order(seed: int, epoch: int, n: int) -> list[int]:
@@ -192,7 +202,7 @@ def _check_resumable(out_dir: Path, config: TrainConfig, train_record: dict[str,
         raise OptisimError(f"{out_dir}: the run was started with another config ({'; '.join(diff[:3])}); "
                            "resume with the same recipe and --set values, or train into a new --out")
     record = read_json(out_dir / RUN)
-    if record["train_data"]["manifest_sha256"] != train_record["manifest_sha256"]:
+    if not _same_data(record["train_data"], train_record):
         raise OptisimError(f"{out_dir}: the run was trained on another dataset ({record['train_data']['path']}); "
                            "resume it with that --data")
     return record
@@ -207,8 +217,9 @@ def can_resume(out_dir: str | Path, config: TrainConfig, data_dir: str | Path) -
         return False
     try:
         record = read_json(out_dir / RUN)
-        same_data = record["train_data"]["manifest_sha256"] == manifest_sha256(data_dir)
-        return same_data and not differences(read_json(out_dir / CONFIG), to_dict(config))
+        current = {"manifest_sha256": manifest_sha256(data_dir), "samples_sha256": samples_sha256(data_dir)}
+        return _same_data(record["train_data"], current) and not differences(read_json(out_dir / CONFIG),
+                                                                            to_dict(config))
     except (OptisimError, OSError, KeyError, TypeError):
         return False
 

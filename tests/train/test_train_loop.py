@@ -115,6 +115,31 @@ def test_resume_continues_bit_identically(data, tmp_path, monkeypatch):
     assert (load_file(resumed / "checkpoint.safetensors")["model.head.weight"] == a["model.head.weight"]).all()
 
 
+def test_a_dataset_whose_mask_has_moved_keeps_its_runs(data, tmp_path):
+    """`dataset build --resume` takes up a dataset whose mask file has moved: it rewrites the
+    manifest (the recipe names the path) and keeps every shard. A network trained on it is
+    the same data's and is taken up, not trained again; other samples are other data, and a
+    run recorded before runs held the samples' checksum still needs the same manifest."""
+    config = tiny_config(epochs=1)
+    moved = tmp_path / "moved"
+    shutil.copytree(data, moved)
+    run = train_model(config, moved, tmp_path / "run", progress=False)
+    weights = (run / "checkpoint.safetensors").read_bytes()
+    manifest = json.loads((moved / "manifest.json").read_text())
+    (moved / "manifest.json").write_text(json.dumps({**manifest, "aperture": "renamed",
+                                                     "recipe_hash": "0" * 64}))
+    assert loop.can_resume(run, config, moved)
+    train_model(config, moved, run, resume=True, progress=False)
+    assert (run / "checkpoint.safetensors").read_bytes() == weights
+    assert len(log_rows(run)) == 1
+    other = write_synthetic_dataset(tmp_path / "other", samples=10, shards=2, seed=9)
+    assert not loop.can_resume(run, config, other)
+    record = json.loads((run / "run.json").read_text())
+    del record["train_data"]["samples_sha256"]
+    (run / "run.json").write_text(json.dumps(record))
+    assert not loop.can_resume(run, config, moved)
+
+
 def test_checkpoint_of_another_model_is_refused(data, tmp_path, cli):
     small = train_model(tiny_config(epochs=1, **{"model.widths": "[4, 8]"}), data, tmp_path / "small",
                         progress=False)
