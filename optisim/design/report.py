@@ -94,6 +94,48 @@ def error_vs_distance(results: list[dict], out: Path) -> Path | None:
     return path
 
 
+def error_by_depth(results: list[dict], out: Path) -> Path | None:
+    """Per scene (the box, then each further one), the learned L1 against true depth for
+    every configuration (mean over seeds), over the share of the scene's pixels at each
+    depth: where a scene's error lies, such as a far wall that holds most pixels."""
+    learned = [r for r in results if (r.get("learned") or {}).get("by_depth")]
+    if not learned:
+        return None
+    plt = _plt()
+    scenes = [None, *scene_names(learned)]
+    several = len({r["focus_distance"] for r in learned}) > 1
+    fig, axes = plt.subplots(1, len(scenes), figsize=(4.6 * len(scenes), 3.6), squeeze=False)
+    for ax, (letter, scene) in zip(axes[0], zip("abcdefghijklmnop", scenes)):
+        share = ax.twinx()
+        shown = False
+        for k, r in enumerate(learned):
+            profile = scene_learned(r, scene).get("by_depth") or []
+            if not profile:
+                continue
+            x = [(row["depth_lo_m"] + row["depth_hi_m"]) / 2 for row in profile]
+            label = r["aperture"] + (f" (Z_f = {r['focus_distance']:g} m)" if several else "")
+            ax.plot(x, [100 * row["l1_m"] for row in profile], "o-", ms=3, color=f"C{k % 10}", label=label)
+            if not shown:  # the same scenes through every mask: one set of bars
+                total = sum(row["pixels"] for row in profile)
+                width = profile[0]["depth_hi_m"] - profile[0]["depth_lo_m"]
+                share.bar(x, [100 * row["pixels"] / total for row in profile], width=0.9 * width, color="0.85",
+                          zorder=0)
+                shown = True
+        ax.set_zorder(share.get_zorder() + 1)
+        ax.patch.set_visible(False)
+        share.set_ylabel("pixels (%)", color="0.5", fontsize=8)
+        ax.set_title(f"({letter}) {scene or 'box'}", fontsize=10)
+        ax.set_xlabel("true depth (m)")
+        ax.set_ylabel("L1 depth error (cm), mean over seeds")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Learned depth error against true depth, over the share of pixels (grey)", fontsize=11)
+    fig.tight_layout()
+    path = out / "error_by_depth.png"
+    _save(fig, path)
+    return path
+
+
 def blur_sensitivity(results: list[dict], out: Path) -> Path:
     plt = _plt()
     focuses = sorted({r["focus_distance"] for r in results})
@@ -357,6 +399,8 @@ def write_report(results: list[dict], out: Path, title: str = "Aperture benchmar
         figures.append((f"PSF of {name} across depth", psf_montage(results, out, name)))
     if (p := error_vs_distance(results, out)) is not None:
         figures.append(("Learned depth error against distance", p))
+    if (p := error_by_depth(results, out)) is not None:
+        figures.append(("Learned depth error against true depth, per scene", p))
     figures.append(("Blur sensitivity", blur_sensitivity(results, out)))
     figures.append(("Analytic criteria", criteria_figure(results, out)))
     figures.extend((p.stem.replace("_", " "), p) for p in extra_figures)

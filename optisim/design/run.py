@@ -276,9 +276,10 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
             recipe = load_recipe(scene.recipe, [*common, *scene.sets])
             build_dataset(recipe, work / f"scene_{recipe.name}", pool, resume=True, **quiet)
             scenes.append(recipe.name)
-    errors, tables, first = [], [], None
+    errors, tables, first, profiles = [], [], None, []
     scene_errors: dict[str, list] = {name: [] for name in scenes}
     scene_first: dict[str, dict] = {}
+    scene_profiles: dict[str, list] = {name: [] for name in scenes}
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
         run = trained_run(config, work / "train", work / run_name(seed), progress)
@@ -287,17 +288,29 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
                            plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
+        profiles.append(metrics["by_depth"])
         errors.append(_sample_errors(metrics))
         for name in scenes:
             m = evaluate(run, work / f"scene_{name}", work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
             scene_first.setdefault(name, m)
             scene_errors[name].append(_sample_errors(m))
+            scene_profiles[name].append(m["by_depth"])
     by_distance = [{**row, "l1_m": float(np.mean([t[i]["l1_m"] for t in tables])),
                     "l1_by_seed_m": [t[i]["l1_m"] for t in tables]} for i, row in enumerate(tables[0])]
     return {**errors_summary(np.asarray(errors, dtype=np.float64), first), "seeds": settings.seeds,
-            "by_object_distance": by_distance, "by_depth": first["by_depth"],
-            "scenes": {name: errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name])
-                       for name in scenes}}
+            "by_object_distance": by_distance, "by_depth": depth_profile(profiles),
+            "scenes": {name: {**errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name]),
+                              "by_depth": depth_profile(scene_profiles[name])} for name in scenes}}
+
+
+def depth_profile(per_seed: list[list[dict]]) -> list[dict]:
+    """Where a scene's error lies: per bin of true depth, its pixels and the L1 over them
+    (pixel-weighted, as the evaluation's ``by_depth``), the mean over seeds and each seed's.
+    The scenes are the same for every seed, so the bins and their pixels are too. On the
+    medium edges set, 71 % of the pixels are the back wall at 2.7 m (README, Results)."""
+    return [{"depth_lo_m": row["depth_lo_m"], "depth_hi_m": row["depth_hi_m"], "pixels": row["pixels"],
+             "l1_m": float(np.mean([seed[i]["l1_m"] for seed in per_seed])),
+             "l1_by_seed_m": [seed[i]["l1_m"] for seed in per_seed]} for i, row in enumerate(per_seed[0])]
 
 
 def _sample_errors(metrics: dict) -> list[float]:

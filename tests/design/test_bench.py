@@ -88,6 +88,30 @@ def test_report_holds_every_configuration(bench):
     assert mesh.is_watertight and mesh.volume > 0
 
 
+@pytest.mark.slow
+def test_the_error_by_depth_holds_each_seeds_error(bench):
+    """Where a scene's error lies: its bins of true depth, weighted by their pixels, give
+    back each seed's L1 over the whole scene as its evaluation measured it, on the box and
+    on the further scene; and the report draws them."""
+    from optisim.design.run import config_name
+
+    out = bench[0]
+    assert "error_by_depth.png" in (out / "report.md").read_text() and (out / "error_by_depth.png").is_file()
+    for r in json.loads((out / "results.json").read_text()):
+        folder = out / "configs" / config_name(load_aperture(r["aperture_source"]), r["focus_distance"])
+        for profile, evals in ((r["learned"]["by_depth"], ["eval", "eval_seed1"]),
+                               (r["learned"]["scenes"]["clutter_eval"]["by_depth"],
+                                ["eval_clutter_eval_seed0", "eval_clutter_eval_seed1"])):
+            pixels = np.array([row["pixels"] for row in profile], dtype=np.float64)
+            assert len(profile) > 1
+            for seed, name in enumerate(evals):
+                metrics = json.loads((folder / name / "metrics.json").read_text())
+                by_seed = np.array([row["l1_by_seed_m"][seed] for row in profile])
+                assert pixels.sum() == metrics["pixels"]
+                assert (by_seed * pixels).sum() / pixels.sum() == pytest.approx(metrics["l1_m"], rel=1e-9)
+            assert all(row["l1_m"] == pytest.approx(np.mean(row["l1_by_seed_m"])) for row in profile)
+
+
 def vee_folder(bench) -> str:
     """The user's mask's configuration folder at 0.5 m: its name and the start of its sha256."""
     (folder,) = [p.name for p in (bench[0] / "configs").glob("vee-*_zf0.50")]
