@@ -83,10 +83,14 @@ def mean_valid_depth(dataset: EventDepthDataset, progress: bool = False) -> floa
     return total / count
 
 
+def _data_identity(root: Path) -> dict[str, Any]:
+    """What :func:`_same_data` compares: the manifest's checksum and the samples'."""
+    return {"manifest_sha256": manifest_sha256(root), "samples_sha256": samples_sha256(root)}
+
+
 def _data_record(dataset: EventDepthDataset) -> dict[str, Any]:
-    return {"path": str(dataset.root.resolve()), "manifest_sha256": manifest_sha256(dataset.root),
-            "samples_sha256": samples_sha256(dataset.root), "recipe_hash": dataset.manifest.get("recipe_hash"),
-            "samples": len(dataset)}
+    return {"path": str(dataset.root.resolve()), **_data_identity(dataset.root),
+            "recipe_hash": dataset.manifest.get("recipe_hash"), "samples": len(dataset)}
 
 
 def _same_data(recorded: dict[str, Any], current: dict[str, Any]) -> bool:
@@ -217,9 +221,8 @@ def can_resume(out_dir: str | Path, config: TrainConfig, data_dir: str | Path) -
         return False
     try:
         record = read_json(out_dir / RUN)
-        current = {"manifest_sha256": manifest_sha256(data_dir), "samples_sha256": samples_sha256(data_dir)}
-        return _same_data(record["train_data"], current) and not differences(read_json(out_dir / CONFIG),
-                                                                            to_dict(config))
+        same_data = _same_data(record["train_data"], _data_identity(Path(data_dir)))
+        return same_data and not differences(read_json(out_dir / CONFIG), to_dict(config))
     except (OptisimError, OSError, KeyError, TypeError):
         return False
 
