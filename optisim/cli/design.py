@@ -10,8 +10,10 @@ from . import _checks as checks
 
 ORDER = 75
 
-#: Most optimisation steps without editing the settings (about 3 hours on 2 CPU cores).
+#: Most optimisation steps, over all starts (about 3 hours on 2 CPU cores).
 MAX_STEPS = 20000
+#: Most random starts of one design.
+MAX_STARTS = 16
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     shape.add_argument("--grid", type=int, default=13, help="cells per side of the mask grid (default 13)")
     shape.add_argument("--free", action="store_true", help="free-form: cells one nozzle wide (21 x 21 at 0.4 mm)")
     a.add_argument("--seed", type=int, default=0, help="seeds the start, the layouts and the network")
+    a.add_argument("--starts", type=int, default=1,
+                   help="random starts, seeds SEED, SEED+1, ..., one after another; the mask whose network reads "
+                        "held-out layouts best is kept, the others written to OUT/starts/ (default 1)")
     a.add_argument("--steps", type=int, default=None, help="optimisation steps (default 800; 6000 with --gpu)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
@@ -95,7 +100,14 @@ def settings_from(args: argparse.Namespace):
         if not 1 <= args.steps <= MAX_STEPS:
             raise OptisimError(f"--steps {args.steps}: between 1 and {MAX_STEPS}")
         settings = dataclasses.replace(settings, steps=args.steps)
-    return settings
+    if not 1 <= args.starts <= MAX_STARTS:
+        raise OptisimError(f"--starts {args.starts}: between 1 and {MAX_STARTS}")
+    if args.starts > 1 and args.init != "random":
+        raise OptisimError(f"--starts {args.starts}: several starts need --init random (--init {args.init} is one mask)")
+    if args.starts * settings.steps > MAX_STEPS:
+        raise OptisimError(f"--starts {args.starts} x {settings.steps} steps = {args.starts * settings.steps}: "
+                           f"at most {MAX_STEPS} steps in all")
+    return dataclasses.replace(settings, starts=args.starts)
 
 
 def benchmark_settings(args: argparse.Namespace):
@@ -112,7 +124,7 @@ def run_design(args: argparse.Namespace) -> int:
     import torch
 
     from ..apertures import BUILTIN_APERTURES
-    from ..design.optimise import optimise_mask, sharp_walls, wall_recipe, write_design
+    from ..design.optimise import optimise_starts, sharp_walls, wall_recipe, write_design
     from ..design.symmetry import crosses_focus
     from ..errors import OptisimError
     from ..io import check_resumable_folder, mark_output_folder
@@ -136,22 +148,28 @@ def run_design(args: argparse.Namespace) -> int:
     renders = settings.depth_count * settings.phases
     print(f"design: {settings.grid} x {settings.grid} grid from {settings.init}, Z_f = {settings.focus:g} m, "
           f"depths {settings.depth_min:g}-{settings.depth_max:g} m: {renders} sharp wall windows to render, "
-          f"{settings.warmup_steps} + {settings.steps} steps")
+          f"{settings.warmup_steps} + {settings.steps} steps"
+          + (f" from each of {settings.starts} starts (seeds {settings.seed}-{settings.seed + settings.starts - 1})"
+             if settings.starts > 1 else ""))
     if crosses_focus(settings.depth_min, settings.depth_max, settings.focus):
         print("the depth range crosses focus: the mask is kept from being centrosymmetric (front and back of focus "
               "would look alike)")
     with progress(total=renders, desc="sharp walls", unit="window") as bar:
         sharp, depths = sharp_walls(recipe, on_frame=bar.update)
-    with progress(total=settings.warmup_steps + settings.steps, desc="optimise", unit="step") as bar:
+    with progress(total=settings.starts * (settings.warmup_steps + settings.steps), desc="optimise",
+                  unit="step") as bar:
         def on_step(row: dict) -> None:
             bar.update()
             if row["step"] % 10 == 0:
                 bar.set_postfix(l1_cm=f"{100 * row['l1_m']:.1f}", open=f"{row['open_fraction']:.2f}")
 
-        result = optimise_mask(settings, sharp, depths, recipe, on_step)
-    paths = write_design(result, settings, out)
+        result, starts = optimise_starts(settings, sharp, depths, recipe, on_step)
+    if len(starts) > 1:
+        print("held-out L1 of each start: " + ", ".join(f"seed {r.seed} {100 * r.held_out_l1_m:.1f} cm"
+                                                        for r in starts) + f"; kept seed {result.seed}")
+    paths = write_design(result, settings, out, starts)
     print(f"wrote {paths['svg']}, {paths['stl']} (printable), {paths['loss']}, {paths['evolution']} "
-          f"in {result.seconds / 60:.1f} min")
+          f"in {sum(r.seconds for r in starts) / 60:.1f} min")
     if args.no_bench:
         return 0
     from ..design.report import scene_names, summary_rows, write_report

@@ -21,6 +21,11 @@ The final binary grid is projected onto what :func:`optisim.apertures.check_prin
 accepts (corner contacts closed, opaque islands opened, the minimum throughput restored)
 and written as an SVG of cells that :func:`optisim.apertures.load_aperture` reads back
 exactly.
+
+The random start decides much of the mask (two seeds end 38 of 89 cells apart), so
+:func:`optimise_starts` runs several starts and keeps the one whose printed mask and network
+read held-out layouts best: the same windows and layouts for every start, drawn apart from
+the training ones, so the choice is paired and never looks at a benchmark scene.
 """
 
 from __future__ import annotations
@@ -37,6 +42,9 @@ from scipy import ndimage
 
 from .grid import (allowed_cells, asymmetry, diff_penalties, disc_cells, grid_svg, initial_grid, project_printable,
                    to_logits)
+
+#: Seeds the held-out windows and layouts: one draw for every start and every seed.
+HELD_OUT_SEED = 99991
 
 @dataclasses.dataclass(frozen=True)
 class DesignSettings:
@@ -94,6 +102,11 @@ class DesignSettings:
     """Widths of the depth network's levels (the quick recipe's)."""
     snapshots: int = 8
     """Masks kept for the evolution strip."""
+    starts: int = 1
+    """Random starts (seeds ``seed``, ``seed + 1``, ...) optimised one after another; the one
+    with the lowest held-out L1 is kept."""
+    held_out_windows: int = 8
+    """Windows of ``batch`` held-out layouts each that a finished mask is scored on."""
 
     @classmethod
     def gpu(cls, **kw) -> DesignSettings:
@@ -108,6 +121,10 @@ class DesignResult:
 
     grid: np.ndarray
     """The printable binary grid (row 0 at the top)."""
+    seed: int
+    """The seed of this start."""
+    held_out_l1_m: float
+    """Mean L1 of the network on the held-out layouts seen through the printed grid, metres."""
     losses: list[dict]
     """Per step: ``step``, ``l1_m``, ``penalty`` and ``beta``."""
     snapshots: list[tuple[int, np.ndarray]]
@@ -243,6 +260,25 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     keep = set(np.linspace(settings.warmup_steps, total - 1, settings.snapshots).round().astype(int).tolist())
     losses, snapshots = [], []
     ch, cw = settings.crop
+
+    def draw(rng: np.random.Generator, mask: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``count`` layouts in one random window, composed from the walls seen through ``mask``."""
+        # one window for the whole batch: the walls are re-blurred only there (with a margin
+        # of half a PSF, so the crop's edges see the light from outside)
+        phase = int(rng.integers(len(frames)))
+        y = int(rng.integers(margin, height - ch - margin + 1))
+        x = int(rng.integers(margin, width - cw - margin + 1))
+        window = frames[phase][..., k * (y - margin):k * (y + ch + margin), k * (x - margin):k * (x + cw + margin)]
+        walls = diff.wall_event_frames(mask, model, window, emulator, k).float()[:, margin:-margin, margin:-margin]
+        depth_maps, levels = [], []
+        for _ in range(count):
+            d = draw_layout(rng, height, width, recipe.layout)[y:y + ch, x:x + cw]
+            level = np.where(d > 0, np.abs(1.0 / np.maximum(d, 1e-6)[..., None] - inverse).argmin(-1), -1)
+            depth_maps.append(np.where(d > 0, depths[np.maximum(level, 0)], 0.0))
+            levels.append(level)
+        batch = diff.compose(walls, torch.from_numpy(np.stack(levels)))
+        return batch, torch.from_numpy(np.stack(depth_maps)[:, None]).float()
+
     for step in range(total):
         designing = step >= settings.warmup_steps
         progress = (step - settings.warmup_steps) / max(settings.steps - 1, 1) if designing else 0.0
@@ -250,22 +286,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         soft = torch.sigmoid(beta * logits) * allowed
         hard = (soft > 0.5).to(soft.dtype)
         t = hard + soft - soft.detach() if progress >= 1 - settings.hard_fraction else soft
-        mask = t.repeat_interleave(sub, 0).repeat_interleave(sub, 1)
-        # one window per step for the whole batch: the walls are re-blurred only there
-        # (with a margin of half a PSF, so the crop's edges see the light from outside)
-        phase = int(rng.integers(len(frames)))
-        y = int(rng.integers(margin, height - ch - margin + 1))
-        x = int(rng.integers(margin, width - cw - margin + 1))
-        window = frames[phase][..., k * (y - margin):k * (y + ch + margin), k * (x - margin):k * (x + cw + margin)]
-        walls = diff.wall_event_frames(mask, model, window, emulator, k).float()[:, margin:-margin, margin:-margin]
-        depth_maps, levels = [], []
-        for _ in range(settings.batch):
-            d = draw_layout(rng, height, width, recipe.layout)[y:y + ch, x:x + cw]
-            level = np.where(d > 0, np.abs(1.0 / np.maximum(d, 1e-6)[..., None] - inverse).argmin(-1), -1)
-            depth_maps.append(np.where(d > 0, depths[np.maximum(level, 0)], 0.0))
-            levels.append(level)
-        batch = diff.compose(walls, torch.from_numpy(np.stack(levels)))
-        target = torch.from_numpy(np.stack(depth_maps)[:, None]).float()
+        batch, target = draw(rng, t.repeat_interleave(sub, 0).repeat_interleave(sub, 1), settings.batch)
         pred = net(batch)
         l1 = diff.masked_l1(pred, target)
         open_share = (t * allowed).sum() / disc
@@ -289,7 +310,23 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     grid_out = project_printable(final, allowed_np, logits.detach().numpy(), settings.min_open_fraction, disc)
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
-    return DesignResult(grid_out, losses, snapshots, time.perf_counter() - t0)
+    printed = torch.from_numpy(grid_out.astype(np.float64)).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
+    held_rng = np.random.default_rng(HELD_OUT_SEED)
+    net.eval()
+    with torch.no_grad():
+        held_out = [float(diff.masked_l1(net(b), t)) for b, t in
+                    (draw(held_rng, printed, settings.batch) for _ in range(settings.held_out_windows))]
+    return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
+                        time.perf_counter() - t0)
+
+
+def optimise_starts(settings: DesignSettings, sharp: list[np.ndarray], depths: np.ndarray, recipe,
+                    on_step: Callable[[dict], None] | None = None) -> tuple[DesignResult, list[DesignResult]]:
+    """``settings.starts`` optimisations, from seeds ``seed``, ``seed + 1``, ...: the one with
+    the lowest held-out L1, and all of them in the order run."""
+    results = [optimise_mask(dataclasses.replace(settings, seed=settings.seed + i), sharp, depths, recipe, on_step)
+               for i in range(settings.starts)]
+    return min(results, key=lambda r: r.held_out_l1_m), results
 
 
 def psf_window(camera, depths, supersample: int) -> tuple[int, int]:
@@ -311,17 +348,26 @@ def optics_blur(camera, depth: float) -> float:
                                          camera.sensor.pixel_pitch))
 
 
-def write_design(result: DesignResult, settings: DesignSettings, out: Path) -> dict[str, Path]:
-    """mask.svg, mask.stl, loss_curve.png, evolution.png and design.json into ``out``."""
-    from ..apertures import check_printability, export_stl, load_aperture
-    from ..io import atomic_path, write_json
-    from .symmetry import tells_front_from_back
+def write_mask_svg(result: DesignResult, settings: DesignSettings, svg: Path) -> Path:
+    """The printable grid of ``result`` as an SVG of cells."""
+    from ..io import atomic_path
 
-    svg = out / "mask.svg"
     desc = (f"Designed for Z_f = {settings.focus:g} m, depths {settings.depth_min:g}-{settings.depth_max:g} m: "
-            f"{settings.grid} x {settings.grid} grid from {settings.init}, seed {settings.seed}.")
+            f"{settings.grid} x {settings.grid} grid from {settings.init}, seed {result.seed}.")
     with atomic_path(svg) as tmp:
         tmp.write_text(grid_svg(result.grid, "designed", desc))
+    return svg
+
+
+def write_design(result: DesignResult, settings: DesignSettings, out: Path,
+                 starts: list[DesignResult] = ()) -> dict[str, Path]:
+    """mask.svg, mask.stl, loss_curve.png, evolution.png and design.json into ``out``; with
+    several ``starts``, each one's mask as ``starts/seed-N.svg`` too."""
+    from ..apertures import check_printability, export_stl, load_aperture
+    from ..io import write_json
+    from .symmetry import tells_front_from_back
+
+    svg = write_mask_svg(result, settings, out / "mask.svg")
     aperture = load_aperture(svg)
     report = check_printability(aperture, settings.nozzle_mm)
     if not report.printable:
@@ -329,8 +375,16 @@ def write_design(result: DesignResult, settings: DesignSettings, out: Path) -> d
     export_stl(aperture, out / "mask.stl", nozzle_mm=settings.nozzle_mm)
     paths = {"svg": svg, "stl": out / "mask.stl", "loss": loss_curve(result, out / "loss_curve.png"),
              "evolution": evolution_strip(result, out / "evolution.png")}
+    if len(starts) > 1:
+        (out / "starts").mkdir(exist_ok=True)
+        for r in starts:
+            write_mask_svg(r, settings, out / "starts" / f"seed-{r.seed}.svg")
     write_json(out / "design.json", {
-        "settings": dataclasses.asdict(settings), "grid": result.grid.astype(int).tolist(),
+        "settings": dataclasses.asdict(settings), "seed": result.seed, "held_out_l1_m": result.held_out_l1_m,
+        "starts": [{"seed": r.seed, "held_out_l1_m": r.held_out_l1_m,
+                    "open_fraction": float(r.grid.sum() / disc_cells(settings.grid)),
+                    "grid": r.grid.astype(int).tolist()} for r in starts or [result]],
+        "grid": result.grid.astype(int).tolist(),
         "open_fraction": aperture.open_fraction, "open_area_mm2": aperture.open_area_mm2,
         "printability": report.summary(), "tells_front_from_back": tells_front_from_back(aperture.raster(256)),
         "seconds": round(result.seconds, 1), "final_l1_m": float(np.mean([r["l1_m"] for r in result.losses[-20:]])),
