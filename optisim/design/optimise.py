@@ -105,8 +105,10 @@ class DesignSettings:
     starts: int = 1
     """Random starts (seeds ``seed``, ``seed + 1``, ...) optimised one after another; the one
     with the lowest held-out L1 is kept."""
-    held_out_windows: int = 8
-    """Windows of ``batch`` held-out layouts each that a finished mask is scored on."""
+    held_out_windows: int = 32
+    """Windows of ``batch`` held-out layouts each that a finished mask is scored on (a
+    step's L1 scatters over 8-55 cm from window to window; the same windows for every start
+    keep the comparison paired, and 32 of them cost 20 s)."""
 
     @classmethod
     def gpu(cls, **kw) -> DesignSettings:

@@ -106,11 +106,37 @@ def test_a_design_is_reproduced_by_its_seed(cli, tmp_path):
     assert runs["a"][1] != runs["c"][1] and runs["a"][0] != runs["c"][0]
 
 
+def test_several_starts_keep_the_one_whose_network_reads_held_out_layouts_best(cli, tmp_path):
+    result = cli("design", "aperture", "--out", tmp_path / "two", "--tiny", "--seed", "3", "--starts", "2", "--no-bench")
+    assert result.code == 0, result.err
+    record = json.loads((tmp_path / "two" / "design.json").read_text())
+    scores = {r["seed"]: r["held_out_l1_m"] for r in record["starts"]}
+    assert sorted(scores) == [3, 4] and all(np.isfinite(v) and v > 0 for v in scores.values())
+    assert scores[3] != scores[4]
+    best = min(scores, key=scores.get)
+    assert record["seed"] == best and record["held_out_l1_m"] == scores[best]
+    assert (tmp_path / "two" / "mask.svg").read_bytes() == (tmp_path / "two" / "starts" / f"seed-{best}.svg").read_bytes()
+    for r in record["starts"]:
+        assert load_aperture(tmp_path / "two" / "starts" / f"seed-{r['seed']}.svg").raster(13).round().tolist() == r["grid"]
+    # each start is its own run, untouched by the ones before it and scored on the same
+    # held-out draw: the second start alone gives the same mask and the same score
+    alone = cli("design", "aperture", "--out", tmp_path / "one", "--tiny", "--seed", "4", "--no-bench")
+    assert alone.code == 0, alone.err
+    single = json.loads((tmp_path / "one" / "design.json").read_text())
+    assert single["grid"] == record["starts"][1]["grid"] and single["held_out_l1_m"] == scores[4]
+    assert not (tmp_path / "one" / "starts").exists()
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--grid", "40"), "--grid", "nozzle")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "99999"), "--steps")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "2", "--init", "w"),
+                          "--starts", "--init random")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "16", "--steps", "2000"),
+                          "--starts", "32000")
     assert not (tmp_path / "d").exists()
 
 
