@@ -85,7 +85,8 @@ def settings_from(args: argparse.Namespace):
     common = {"focus": args.focus, "depth_min": lo, "depth_max": hi, "init": args.init, "seed": args.seed}
     if args.tiny:
         settings = DesignSettings(**common, depth_count=2, phases=1, sharp_spp=2, steps=6, warmup_steps=2, batch=2,
-                                  crop=(48, 80), network=(4, 8), snapshots=3, held_out_windows=2)
+                                  crop=(48, 80), network=(4, 8), snapshots=3, polish_steps=2,
+                                  held_out_windows=2)
     elif args.gpu:
         settings = DesignSettings.gpu(**common)
     else:

@@ -105,6 +105,9 @@ class DesignSettings:
     starts: int = 1
     """Random starts (seeds ``seed``, ``seed + 1``, ...) optimised one after another; the one
     with the lowest held-out L1 is kept."""
+    polish_steps: int = 100
+    """Network-only steps on the printed grid before it is scored: the projection onto a
+    printable mask can change cells the network has not seen."""
     held_out_windows: int = 32
     """Windows of ``batch`` held-out layouts each that a finished mask is scored on (a
     step's L1 scatters over 8-55 cm from window to window; the same windows for every start
@@ -313,6 +316,12 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
     printed = torch.from_numpy(grid_out.astype(np.float64)).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
+    for _ in range(settings.polish_steps):
+        batch, target = draw(rng, printed, settings.batch)
+        l1 = diff.masked_l1(net(batch), target)
+        opt_net.zero_grad()
+        l1.backward()
+        opt_net.step()
     held_rng = np.random.default_rng(HELD_OUT_SEED)
     net.eval()
     with torch.no_grad():
