@@ -111,7 +111,7 @@ class DesignSettings:
     held_out_windows: int = 32
     """Windows of ``batch`` held-out layouts each that a finished mask is scored on (a
     step's L1 scatters over 8-55 cm from window to window; the same windows for every start
-    keep the comparison paired, and 32 of them cost 20 s)."""
+    keep the comparison paired)."""
 
     @classmethod
     def gpu(cls, **kw) -> DesignSettings:
