@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--seed", type=int, default=0, help="seeds the start, the layouts and the network")
     a.add_argument("--starts", type=int, default=1,
                    help="random starts, seeds SEED, SEED+1, ..., one after another; the mask whose network reads "
-                        "held-out layouts best is kept, the others written to OUT/starts/ (default 1)")
+                        "held-out layouts best is kept, every start's mask written to OUT/starts/ (default 1)")
     a.add_argument("--steps", type=int, default=None, help="optimisation steps (default 800; 6000 with --gpu)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
