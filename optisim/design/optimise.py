@@ -60,9 +60,9 @@ class DesignSettings:
     """Cells per side of the mask grid (``free`` sets one nozzle per cell)."""
     init: str = "random"
     """Starting mask: ``random`` (each allowed cell open with probability 1/2), or ``w`` or
-    ``levin`` (rastered onto the grid). From four random starts the optimiser found masks
-    whose mean L1 is 5-21 % below the W's on the medium benchmark's box; from the W, the W
-    with its middle thinned, which ties with it (README)."""
+    ``levin`` (rastered onto the grid). From random starts the optimiser found masks whose
+    mean L1 on the medium benchmark's box is 21 % below the W's to 6 % above it; from the W,
+    the W with its middle thinned, which ties with it (README)."""
     seed: int = 0
     """Seeds the initial logits, the layouts and the network."""
     depth_count: int = 6
