@@ -25,7 +25,8 @@ exactly.
 The random start decides much of the mask (two seeds end 38 of 89 cells apart), so
 :func:`optimise_starts` runs several starts and keeps the one whose printed mask and network
 read held-out layouts best: the same windows and layouts for every start, drawn apart from
-the training ones, so the choice is paired and never looks at a benchmark scene.
+the training ones, so the choice is paired and never looks at a benchmark scene. On four
+starts the score did not order them as the benchmark does (README, "Four starts").
 """
 
 from __future__ import annotations
@@ -324,7 +325,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         opt_net.step()
     held_rng = np.random.default_rng(HELD_OUT_SEED)
     # scored as trained, each window normalised by its own statistics: with the running
-    # means of windows that differ this much the network read 15-61 cm
+    # means of windows that differ this much the network read 15-68 cm
     with torch.no_grad():
         held_out = [float(diff.masked_l1(net(b), t)) for b, t in
                     (draw(held_rng, printed, settings.batch) for _ in range(settings.held_out_windows))]
