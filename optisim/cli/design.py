@@ -38,7 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--starts", type=int, default=1,
                    help="random starts, seeds SEED, SEED+1, ..., one after another; the mask whose network reads "
                         "held-out layouts best is kept, every start's mask written to OUT/starts/ (default 1)")
-    a.add_argument("--steps", type=int, default=None, help="optimisation steps (default 800; 6000 with --gpu)")
+    a.add_argument("--steps", type=int, default=None,
+                   help="optimisation steps (default 800; 6000 with --gpu); 0 writes the printable start itself, the "
+                        "control a design is measured against")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -98,8 +100,8 @@ def settings_from(args: argparse.Namespace):
                            f"per side so a cell is at least the {settings.nozzle_mm:g} mm nozzle (or use --free)")
     settings = dataclasses.replace(settings, grid=grid)
     if args.steps is not None:
-        if not 1 <= args.steps <= MAX_STEPS:
-            raise OptisimError(f"--steps {args.steps}: between 1 and {MAX_STEPS}")
+        if not 0 <= args.steps <= MAX_STEPS:
+            raise OptisimError(f"--steps {args.steps}: between 0 and {MAX_STEPS}")
         settings = dataclasses.replace(settings, steps=args.steps)
     if not 1 <= args.starts <= MAX_STARTS:
         raise OptisimError(f"--starts {args.starts}: between 1 and {MAX_STARTS}")

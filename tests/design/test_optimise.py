@@ -127,11 +127,28 @@ def test_several_starts_keep_the_one_whose_network_reads_held_out_layouts_best(c
     assert not (tmp_path / "one" / "starts").exists()
 
 
+def test_no_steps_write_the_printable_start_a_design_is_measured_against(cli, tmp_path):
+    result = cli("design", "aperture", "--out", tmp_path / "start", "--tiny", "--seed", "3", "--steps", "0",
+                 "--no-bench")
+    assert result.code == 0, result.err
+    record = json.loads((tmp_path / "start" / "design.json").read_text())
+    assert not any(r["designing"] for r in record["losses"])
+    # the start's cells (random, half open) made printable, and nothing else
+    start = mask_grid.initial_grid("random", 13, 0.4, 3)
+    logits = mask_grid.to_logits(start, optimise.DesignSettings().start_logit, np.random.default_rng(3))
+    allowed = mask_grid.allowed_cells(13, 0.4)
+    expected = mask_grid.project_printable(start, allowed, logits, 0.15, mask_grid.disc_cells(13))
+    assert record["grid"] == expected.astype(int).tolist()
+    assert load_aperture(tmp_path / "start" / "mask.svg").raster(13).round().tolist() == record["grid"]
+    assert np.isfinite(record["held_out_l1_m"]) and record["held_out_l1_m"] > 0
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--grid", "40"), "--grid", "nozzle")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "99999"), "--steps")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "-1"), "--steps", "between 0")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "2", "--init", "w"),
                           "--starts", "--init random")
