@@ -83,8 +83,10 @@ class DesignSettings:
     """Training window (height, width), pixels."""
     lr_network: float = 3e-3
     """Adam learning rate of the network."""
-    lr_mask: float = 0.05
-    """Adam learning rate of the mask logits."""
+    lr_mask: float = 0.15
+    """Adam learning rate of the mask logits. On four random starts, 0.15 read 10 % lower on
+    the medium benchmark's box than 0.05 (the designs before it), 4 % on clutter, 3 % higher
+    on edges (README, "The optimiser against its start")."""
     start_logit: float = 1.0
     """Magnitude of the starting logits of open and opaque cells. Small enough for the
     optimiser to flip a cell: from logits of 3.9 (transmission 0.02 / 0.98), 1600 steps
