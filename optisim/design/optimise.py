@@ -22,9 +22,9 @@ accepts (corner contacts closed, opaque islands opened, the minimum throughput r
 and written as an SVG of cells that :func:`optisim.apertures.load_aperture` reads back
 exactly.
 
-The random start decides much of the mask (two seeds end 38 of 89 cells apart), so
-:func:`optimise_starts` runs several starts and keeps the one whose printed mask and network
-read held-out layouts best: the same windows and layouts for every start, drawn apart from
+The random start decides much of the mask (at a mask learning rate of 0.05 two seeds ended
+38 of 89 cells apart), so :func:`optimise_starts` runs several starts and keeps the one
+whose printed mask and network read held-out layouts best: the same windows and layouts for every start, drawn apart from
 the training ones, so the choice is paired and never looks at a benchmark scene. On four
 starts the score did not order them as the benchmark does (README, "Four starts").
 """

@@ -134,10 +134,11 @@ def test_no_steps_write_the_printable_start_a_design_is_measured_against(cli, tm
     record = json.loads((tmp_path / "start" / "design.json").read_text())
     assert not any(r["designing"] for r in record["losses"])
     # the start's cells (random, half open) made printable, and nothing else
-    start = mask_grid.initial_grid("random", 13, 0.4, 3)
-    logits = mask_grid.to_logits(start, optimise.DesignSettings().start_logit, np.random.default_rng(3))
-    allowed = mask_grid.allowed_cells(13, 0.4)
-    expected = mask_grid.project_printable(start, allowed, logits, 0.15, mask_grid.disc_cells(13))
+    s = optimise.DesignSettings()
+    start = mask_grid.initial_grid("random", s.grid, s.nozzle_mm, 3)
+    logits = mask_grid.to_logits(start, s.start_logit, np.random.default_rng(3))
+    allowed = mask_grid.allowed_cells(s.grid, s.nozzle_mm)
+    expected = mask_grid.project_printable(start, allowed, logits, s.min_open_fraction, mask_grid.disc_cells(s.grid))
     assert record["grid"] == expected.astype(int).tolist()
     assert load_aperture(tmp_path / "start" / "mask.svg").raster(13).round().tolist() == record["grid"]
     assert np.isfinite(record["held_out_l1_m"]) and record["held_out_l1_m"] > 0
