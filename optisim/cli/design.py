@@ -127,7 +127,7 @@ def run_design(args: argparse.Namespace) -> int:
     import torch
 
     from ..apertures import BUILTIN_APERTURES
-    from ..design.optimise import optimise_starts, sharp_walls, wall_recipe, write_design
+    from ..design.optimise import optimise_starts, sharp_walls, wall_recipe, work_units, write_design
     from ..design.symmetry import crosses_focus
     from ..errors import OptisimError
     from ..io import check_resumable_folder, mark_output_folder
@@ -159,12 +159,14 @@ def run_design(args: argparse.Namespace) -> int:
               "would look alike)")
     with progress(total=renders, desc="sharp walls", unit="window") as bar:
         sharp, depths = sharp_walls(recipe, on_frame=bar.update)
-    with progress(total=settings.starts * (settings.warmup_steps + settings.steps), desc="optimise",
-                  unit="step") as bar:
+    with progress(total=work_units(settings), desc="optimise", unit="step") as bar:
         def on_step(row: dict) -> None:
             bar.update()
             if row["step"] % 10 == 0:
-                bar.set_postfix(l1_cm=f"{100 * row['l1_m']:.1f}", open=f"{row['open_fraction']:.2f}")
+                shown = {"stage": row["stage"], "l1_cm": f"{100 * row['l1_m']:.1f}"}
+                if "open_fraction" in row:  # the polish and the score leave the mask as printed
+                    shown["open"] = f"{row['open_fraction']:.2f}"
+                bar.set_postfix(shown)
 
         result, starts = optimise_starts(settings, sharp, depths, recipe, on_step)
     if len(starts) > 1:

@@ -307,8 +307,8 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         opt_net.step()
         if designing:
             opt_mask.step()
-        row = {"step": step, "l1_m": float(l1.detach()), "penalty": float(penalty.detach()), "beta": beta,
-               "open_fraction": float(open_share.detach()), "designing": designing}
+        row = {"stage": "design" if designing else "warmup", "step": step, "l1_m": float(l1.detach()),
+               "penalty": float(penalty.detach()), "beta": beta, "open_fraction": float(open_share.detach())}
         losses.append(row)
         if step in keep:
             snapshots.append((step, soft.detach().numpy().copy()))
@@ -319,20 +319,34 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
     printed = torch.from_numpy(grid_out.astype(np.float64)).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
-    for _ in range(settings.polish_steps):
+    for i in range(settings.polish_steps):
         batch, target = draw(rng, printed, settings.batch)
         l1 = diff.masked_l1(net(batch), target)
         opt_net.zero_grad()
         l1.backward()
         opt_net.step()
+        if on_step is not None:
+            on_step({"stage": "polish", "step": i, "l1_m": float(l1.detach())})
     held_rng = np.random.default_rng(HELD_OUT_SEED)
+    held_out = []
     # scored as trained, each window normalised by its own statistics: with the running
     # means of windows that differ this much the network read 15-68 cm
     with torch.no_grad():
-        held_out = [float(diff.masked_l1(net(b), t)) for b, t in
-                    (draw(held_rng, printed, settings.batch) for _ in range(settings.held_out_windows))]
+        for i in range(settings.held_out_windows):
+            batch, target = draw(held_rng, printed, settings.batch)
+            held_out.append(float(diff.masked_l1(net(batch), target)))
+            if on_step is not None:
+                on_step({"stage": "score", "step": i, "l1_m": held_out[-1]})
     return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
                         time.perf_counter() - t0)
+
+
+def work_units(settings: DesignSettings) -> int:
+    """Calls to ``on_step`` of :func:`optimise_starts`: per start the warm-up and the joint
+    steps, then the network's polish on the printed grid and the held-out windows (a tenth
+    of a default run, most of a ``--steps 0`` run)."""
+    return settings.starts * (settings.warmup_steps + settings.steps + settings.polish_steps
+                              + settings.held_out_windows)
 
 
 def optimise_starts(settings: DesignSettings, sharp: list[np.ndarray], depths: np.ndarray, recipe,
@@ -418,7 +432,7 @@ def loss_curve(result: DesignResult, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(steps, 100 * l1, color="0.75", lw=0.8, label="L1 per step")
     ax.plot(steps[window - 1:], 100 * smooth, color="C0", label=f"mean of {window} steps")
-    start = next((r["step"] for r in result.losses if r["designing"]), None)
+    start = next((r["step"] for r in result.losses if r["stage"] == "design"), None)
     if start is not None:
         ax.axvline(start, color="k", ls="--", lw=0.8, label="mask optimised from here")
     ax.set_xlabel("step")

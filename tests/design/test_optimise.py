@@ -132,7 +132,7 @@ def test_no_steps_write_the_printable_start_a_design_is_measured_against(cli, tm
                  "--no-bench")
     assert result.code == 0, result.err
     record = json.loads((tmp_path / "start" / "design.json").read_text())
-    assert not any(r["designing"] for r in record["losses"])
+    assert not any(r["stage"] == "design" for r in record["losses"])
     # the start's cells (random, half open) made printable, and nothing else
     s = optimise.DesignSettings()
     start = mask_grid.initial_grid("random", s.grid, s.nozzle_mm, 3)
@@ -142,6 +142,24 @@ def test_no_steps_write_the_printable_start_a_design_is_measured_against(cli, tm
     assert record["grid"] == expected.astype(int).tolist()
     assert load_aperture(tmp_path / "start" / "mask.svg").raster(13).round().tolist() == record["grid"]
     assert np.isfinite(record["held_out_l1_m"]) and record["held_out_l1_m"] > 0
+
+
+def test_the_progress_counts_every_unit_of_work_the_optimiser_does():
+    """The bar reaches its end when the design does: the warm-up, the joint steps, the
+    network's polish on the printed grid and the held-out windows of every start."""
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+
+    settings = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny", "--starts", "2"]))
+    recipe = optimise.wall_recipe(settings)
+    sharp, depths = optimise.sharp_walls(recipe)
+    rows = []
+    optimise.optimise_starts(settings, sharp, depths, recipe, rows.append)
+    assert len(rows) == optimise.work_units(settings)
+    one = [r["stage"] for r in rows[:len(rows) // 2]]
+    assert one == (["warmup"] * settings.warmup_steps + ["design"] * settings.steps
+                   + ["polish"] * settings.polish_steps + ["score"] * settings.held_out_windows)
+    assert [r["stage"] for r in rows[len(rows) // 2:]] == one
 
 
 def test_bad_design_input_is_one_line(cli, tmp_path):
