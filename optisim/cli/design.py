@@ -14,6 +14,10 @@ ORDER = 75
 MAX_STEPS = 20000
 #: Most random starts of one design.
 MAX_STARTS = 16
+#: Largest learning rate of the mask's logits.
+MAX_MASK_LR = 1.0
+#: Most wall depths: a step costs about their number times one's (6: 0.5 s on 2 cores).
+MAX_WALL_DEPTHS = 32
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,6 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--steps", type=int, default=None,
                    help="optimisation steps (default 800; 6000 with --gpu); 0 writes the printable start itself, the "
                         "control a design is measured against")
+    a.add_argument("--mask-lr", type=float, default=None,
+                   help="Adam learning rate of the mask's logits (default 0.15: 7 steps flip a cell)")
+    a.add_argument("--wall-depths", type=int, default=None,
+                   help="wall depths the layouts are composed from, even in 1/Z (default 6; 16 with --gpu); a "
+                        "step costs about their number times as much as one's")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -103,6 +112,15 @@ def settings_from(args: argparse.Namespace):
         if not 0 <= args.steps <= MAX_STEPS:
             raise OptisimError(f"--steps {args.steps}: between 0 and {MAX_STEPS}")
         settings = dataclasses.replace(settings, steps=args.steps)
+    if args.mask_lr is not None:
+        if not 0 < args.mask_lr <= MAX_MASK_LR:
+            raise OptisimError(f"--mask-lr {args.mask_lr}: between 0 and {MAX_MASK_LR:g} (a step of "
+                               f"{MAX_MASK_LR:g} flips a cell of logit +-{settings.start_logit:g} at once)")
+        settings = dataclasses.replace(settings, lr_mask=args.mask_lr)
+    if args.wall_depths is not None:
+        if not 2 <= args.wall_depths <= MAX_WALL_DEPTHS:
+            raise OptisimError(f"--wall-depths {args.wall_depths}: between 2 and {MAX_WALL_DEPTHS}")
+        settings = dataclasses.replace(settings, depth_count=args.wall_depths)
     if not 1 <= args.starts <= MAX_STARTS:
         raise OptisimError(f"--starts {args.starts}: between 1 and {MAX_STARTS}")
     if args.starts > 1 and args.init != "random":

@@ -162,6 +162,22 @@ def test_the_progress_counts_every_unit_of_work_the_optimiser_does():
     assert [r["stage"] for r in rows[len(rows) // 2:]] == one
 
 
+def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+
+    def settings(*extra):
+        return settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", *extra]))
+
+    default, gpu = optimise.DesignSettings(), optimise.DesignSettings.gpu()
+    assert (settings().lr_mask, settings().depth_count) == (default.lr_mask, default.depth_count)
+    assert settings("--gpu").depth_count == gpu.depth_count
+    chosen = settings("--mask-lr", "0.3", "--wall-depths", "12")
+    assert (chosen.lr_mask, chosen.depth_count) == (0.3, 12)
+    assert settings("--gpu", "--wall-depths", "8").depth_count == 8
+    assert optimise.wall_recipe(chosen).bank.depth_count == 12  # the walls rendered
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
@@ -169,6 +185,11 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "99999"), "--steps")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "-1"), "--steps", "between 0")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
+    for value in ("0", "2"):
+        assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--mask-lr", value), "--mask-lr")
+    for value in ("1", "99"):
+        assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--wall-depths", value),
+                              "--wall-depths", "between 2")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "2", "--init", "w"),
                           "--starts", "--init random")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "16", "--steps", "2000"),
