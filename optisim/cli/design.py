@@ -14,7 +14,7 @@ ORDER = 75
 MAX_STEPS = 20000
 #: Most random starts of one design.
 MAX_STARTS = 16
-#: Largest learning rate of the mask's logits.
+#: Largest learning rate of the mask's logits: a step as large as the starting logits.
 MAX_MASK_LR = 1.0
 #: Most wall depths: a step costs about their number times one's (6: 0.5 s on 2 cores).
 MAX_WALL_DEPTHS = 32
@@ -114,8 +114,8 @@ def settings_from(args: argparse.Namespace):
         settings = dataclasses.replace(settings, steps=args.steps)
     if args.mask_lr is not None:
         if not 0 < args.mask_lr <= MAX_MASK_LR:
-            raise OptisimError(f"--mask-lr {args.mask_lr}: between 0 and {MAX_MASK_LR:g} (a step of "
-                               f"{MAX_MASK_LR:g} flips a cell of logit +-{settings.start_logit:g} at once)")
+            raise OptisimError(f"--mask-lr {args.mask_lr}: between 0 and {MAX_MASK_LR:g} (the cells start at "
+                               f"logits of +-{settings.start_logit:g})")
         settings = dataclasses.replace(settings, lr_mask=args.mask_lr)
     if args.wall_depths is not None:
         if not 2 <= args.wall_depths <= MAX_WALL_DEPTHS:
