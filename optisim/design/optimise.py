@@ -24,9 +24,10 @@ exactly.
 
 The random start decides much of the mask (at a mask learning rate of 0.05 two seeds ended
 38 of 89 cells apart), so :func:`optimise_starts` runs several starts and keeps the one
-whose printed mask and network read held-out layouts best: the same windows and layouts for every start, drawn apart from
-the training ones, so the choice is paired and never looks at a benchmark scene. On four
-starts the score did not order them as the benchmark does (README, "Four starts").
+whose printed mask and network read held-out layouts best: the same windows and layouts
+for every start, drawn apart from the training ones, so the choice is paired and never
+looks at a benchmark scene. On four starts the score did not order them as the benchmark
+does (README, "Four starts").
 """
 
 from __future__ import annotations
