@@ -62,6 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--bench-out", type=Path, default=None,
                    help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' (or --medium) "
                         "directory with the same settings reuses its six masks' results")
+    a.add_argument("--threads", type=checks.integer(1, 1025), default=os.cpu_count() or 1,
+                   help="CPU threads of the optimisation, 1 to 1024 (default: every core, %(default)s here); two "
+                        "designs side by side want 1 each: more threads than cores run 20x slower")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
     checks.add_allow_large(a)
@@ -162,9 +165,9 @@ def run_design(args: argparse.Namespace) -> int:
     out = check_resumable_folder(args.out)
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
     mark_output_folder(out)
-    # every core: the walls' FFTs take 1.45x less on 2 than on 1; the thread count fixes the
-    # order of the sums, so a design repeats on one machine
-    torch.set_num_threads(os.cpu_count() or 1)
+    # every core by default: the walls' FFTs take 1.45x less on 2 than on 1; the thread
+    # count fixes the order of the sums, so a design repeats on one machine at one count
+    torch.set_num_threads(args.threads)
     recipe = wall_recipe(settings)
     renders = settings.depth_count * settings.phases
     print(f"design: {settings.grid} x {settings.grid} grid from {settings.init}, Z_f = {settings.focus:g} m, "

@@ -178,6 +178,17 @@ def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
     assert optimise.wall_recipe(chosen).bank.depth_count == 12  # the walls rendered
 
 
+def test_the_thread_count_reaches_the_optimisation(cli, tmp_path, monkeypatch):
+    # two designs side by side at every core each oversubscribe the cores (20x slower)
+    import torch
+
+    calls = []
+    monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--steps", "0", "--threads", "3", "--no-bench")
+    assert result.code == 0, result.err
+    assert calls == [3]
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
@@ -187,6 +198,8 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
     for value in ("0", "2"):
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--mask-lr", value), "--mask-lr")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--threads", "0"), "--threads",
+                          "at least 1")
     for value in ("1", "99"):
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--wall-depths", value),
                               "--wall-depths", "between 2")
