@@ -50,6 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--wall-depths", type=int, default=None,
                    help="wall depths the layouts are composed from, even in 1/Z (default 6; 16 with --gpu); a "
                         "step costs about their number times as much as one's")
+    a.add_argument("--min-open", type=float, default=None,
+                   help="least open share of the 9 mm disc, the light throughput the mask keeps (default 0.15)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -89,7 +91,7 @@ def parse_range(text: str, focus: float) -> tuple[float, float]:
 def settings_from(args: argparse.Namespace):
     import dataclasses
 
-    from ..design.grid import free_grid
+    from ..design.grid import allowed_cells, disc_cells, free_grid
     from ..design.optimise import DesignSettings
     from ..errors import OptisimError
 
@@ -124,6 +126,12 @@ def settings_from(args: argparse.Namespace):
         if not 2 <= args.wall_depths <= MAX_WALL_DEPTHS:
             raise OptisimError(f"--wall-depths {args.wall_depths}: between 2 and {MAX_WALL_DEPTHS}")
         settings = dataclasses.replace(settings, depth_count=args.wall_depths)
+    if args.min_open is not None:
+        most = float(allowed_cells(grid, settings.nozzle_mm).sum() / disc_cells(grid))
+        if not 0 < args.min_open <= most:
+            raise OptisimError(f"--min-open {args.min_open}: between 0 and {most:.2f} (the share of the disc whose "
+                               f"{grid} x {grid} cells lie inside the rim)")
+        settings = dataclasses.replace(settings, min_open_fraction=args.min_open)
     if not 1 <= args.starts <= MAX_STARTS:
         raise OptisimError(f"--starts {args.starts}: between 1 and {MAX_STARTS}")
     if args.starts > 1 and args.init != "random":

@@ -172,10 +172,22 @@ def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
     default, gpu = optimise.DesignSettings(), optimise.DesignSettings.gpu()
     assert (settings().lr_mask, settings().depth_count) == (default.lr_mask, default.depth_count)
     assert settings("--gpu").depth_count == gpu.depth_count
-    chosen = settings("--mask-lr", "0.3", "--wall-depths", "12")
-    assert (chosen.lr_mask, chosen.depth_count) == (0.3, 12)
+    chosen = settings("--mask-lr", "0.3", "--wall-depths", "12", "--min-open", "0.25")
+    assert (chosen.lr_mask, chosen.depth_count, chosen.min_open_fraction) == (0.3, 12, 0.25)
+    assert settings().min_open_fraction == default.min_open_fraction
     assert settings("--gpu", "--wall-depths", "8").depth_count == 8
     assert optimise.wall_recipe(chosen).bank.depth_count == 12  # the walls rendered
+
+
+def test_the_printed_mask_keeps_the_throughput_asked_for(cli, tmp_path):
+    # a random start opens about half the 89 cells inside the rim: a third of the disc
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--steps", "0", "--min-open", "0.45",
+                 "--no-bench")
+    assert result.code == 0, result.err
+    record = json.loads((tmp_path / "d" / "design.json").read_text())
+    assert record["settings"]["min_open_fraction"] == 0.45
+    assert 0.45 <= record["starts"][0]["open_fraction"] < 0.5
+    assert load_aperture(tmp_path / "d" / "mask.svg").open_fraction >= 0.45
 
 
 def test_the_thread_count_reaches_the_optimisation(cli, tmp_path, monkeypatch):
@@ -198,6 +210,9 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
     for value in ("0", "2"):
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--mask-lr", value), "--mask-lr")
+    for value in ("0", "0.9"):  # 13 x 13 cells inside the rim cover 67 % of the disc
+        assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--min-open", value), "--min-open",
+                              "between 0 and 0.67")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--threads", "0"), "--threads",
                           "at least 1")
     for value in ("1", "99"):
