@@ -33,7 +33,8 @@ def main() -> None:
         tuned = dataclasses.replace(recipe, events=EmulatorConfig.preset(preset))
         a = surrogate_agreement(tuned, args.aperture, sharp, depths, times)
         print(f"{preset:8s} Pearson per pixel {a['pearson_pixel']:.3f}, over 5 x 5 px {a['pearson_5x5']:.3f}; "
-              f"expected / emulated events {a['total_ratio']:.2f} ({a['emulated_events']:.0f} emulated)")
+              f"expected / emulated events {a['total_ratio']:.2f} ({a['emulated_events']:.0f} emulated); per wall "
+              + ", ".join(f"{d:.2f} m {r:.2f}" for d, r in zip(a["depths_m"], a["depth_ratios"])))
 
 
 if __name__ == "__main__":

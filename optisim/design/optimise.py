@@ -202,7 +202,7 @@ def surrogate_agreement(recipe, aperture_name: str, sharp: list[np.ndarray], dep
     """The expected counts of :func:`~.differentiable.expected_counts` beside the event
     emulator's counts on the same coded frames of every wall (phase 0): the Pearson
     correlation over pixels (also after a 5 x 5 box sum, the scale of a blurred dot) and
-    the ratio of the totals."""
+    the ratio of the totals, in all and per wall."""
     from ..apertures import load_aperture
     from ..factory.bank import coded_image, wall_psf
     from ..factory.observe import camera_for, events_to_frame
@@ -225,6 +225,7 @@ def surrogate_agreement(recipe, aperture_name: str, sharp: list[np.ndarray], dep
     return {"pearson_pixel": float(np.corrcoef(a.ravel(), b.ravel())[0, 1]),
             "pearson_5x5": float(np.corrcoef(box(a).ravel(), box(b).ravel())[0, 1]),
             "total_ratio": float(b.sum() / max(a.sum(), 1e-9)),
+            "depth_ratios": (b.sum(axis=(1, 2)) / np.maximum(a.sum(axis=(1, 2)), 1e-9)).tolist(),
             "emulated_events": float(a.sum()), "depths_m": depths.tolist()}
 
 
