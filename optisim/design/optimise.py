@@ -59,7 +59,9 @@ class DesignSettings:
     depth_max: float = 2.5
     """Farthest depth of the design range, metres."""
     grid: int = 13
-    """Cells per side of the mask grid (``free`` sets one nozzle per cell)."""
+    """Cells per side of the mask grid (``free`` sets one nozzle per cell). Grids of 9 and 11
+    designed masks as good as 13's; the free-form grid's (21) read worse (README, "The cell
+    size and the throughput floor")."""
     init: str = "random"
     """Starting mask: ``random`` (each allowed cell open with probability 1/2), or ``w`` or
     ``levin`` (rastered onto the grid). From random starts the optimiser found masks whose
@@ -99,7 +101,8 @@ class DesignSettings:
     nozzle_mm: float = 0.4
     """Nozzle width: the rim kept opaque, and the cell size of the free-form grid."""
     min_open_fraction: float = 0.15
-    """Least open share of the 9 mm disc (light throughput)."""
+    """Least open share of the 9 mm disc (light throughput); many designs end on it, and at
+    0.25 two starts read as they did at 0.15 (README)."""
     penalty: float = 0.05
     """Weight of the printability penalties, metres of L1 per unit."""
     network: tuple[int, ...] = (8, 16, 32, 64)

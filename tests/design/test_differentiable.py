@@ -130,7 +130,7 @@ def test_expected_counts_follow_the_emulator_on_rendered_walls():
     sharp, depths, times = sharp_walls(recipe, with_times=True)
     agreement = surrogate_agreement(recipe, "w", sharp, depths, times)
     assert agreement["pearson_pixel"] > 0.95
-    assert 0.9 < agreement["total_ratio"] < 1.4  # the thresholds drop ~20 %, most on the far wall (README)
+    assert 0.9 < agreement["total_ratio"] < 1.4  # the thresholds drop ~20 %, most on dim walls (README)
     ratios = agreement["depth_ratios"]  # the total's ratio is their average weighted by the emulated events
     assert len(ratios) == len(depths) and min(ratios) <= agreement["total_ratio"] <= max(ratios)
 
