@@ -114,7 +114,7 @@ class BenchSettings:
         return cls(depths=tuple(np.round(np.arange(0.3, 2.51, 0.2), 3)), psf_size=129, seeds=2,
                    train_sets=("augment.flip_horizontal=0.0", "samples=96", "shard_size=16", "bank.depth_count=10",
                                "bank.phases=2", *SMALL_SET_LAYOUTS),
-                   train_config="quick", train_config_sets=("epochs=8", "bn_batches=2"),
+                   train_config="quick", train_config_sets=("epochs=8",),
                    eval_sets=("samples=5", "shard_size=5", "scenes.distances=[0.5,1.0,1.5,2.0,2.5]"), scenes=())
 
     @classmethod
@@ -127,7 +127,7 @@ class BenchSettings:
         return dataclasses.replace(
             quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
                                "bank.phases=4", *SMALL_SET_LAYOUTS),
-            train_config_sets=("epochs=12", "bn_batches=4"), eval_sets=("samples=21", "shard_size=7"),
+            train_config_sets=("epochs=12",), eval_sets=("samples=21", "shard_size=7"),
             scenes=(BenchScene("clutter_eval", ("samples=16", "shard_size=8")),
                     BenchScene("edges_eval", ("samples=12", "shard_size=6"))))
 

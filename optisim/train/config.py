@@ -115,7 +115,10 @@ class TrainConfig:
     """Mixed precision (bfloat16 autocast) on CUDA; ignored on the CPU, which trains in float32."""
     bn_batches: int = 50
     """Training batches over which batch-norm statistics are re-estimated with the final
-    weights after every epoch (0 keeps the running averages, which trail the weights)."""
+    weights (0 keeps the running averages, which trail the weights): after the last epoch,
+    and after every epoch where a validation loss reads them. Estimated from a few batches
+    they are noisy: on the medium benchmark, 4 batches of 8 crops in place of a pass over
+    the 400 samples cost the W 0.8 cm on the box (README, Results)."""
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     """The network."""
     data: DataConfig = dataclasses.field(default_factory=DataConfig)

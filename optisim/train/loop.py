@@ -298,8 +298,9 @@ def train_model(config: TrainConfig, data_dir: str | Path, out_dir: str | Path, 
         train_l1, step, lr = _run_epoch(model, loader, optimizer, device=dev, amp=amp, step=step,
                                         total_steps=total_steps, config=config,
                                         desc=f"epoch {epoch + 1}/{config.epochs}", progress=progress)
-        recompute_batch_norm(model, _loader(train_set, config, _order(config.seed, epoch, len(train_set))), dev, amp,
-                             config.bn_batches)
+        if val_loader is not None or epoch + 1 == config.epochs:  # only where the statistics are read
+            recompute_batch_norm(model, _loader(train_set, config, _order(config.seed, epoch, len(train_set))), dev,
+                                 amp, config.bn_batches)
         val_l1 = validation_l1(model, val_loader, dev, amp) if val_loader is not None else None
         rows.append({"epoch": epoch + 1, "steps": step, "lr": f"{lr:.6g}", "train_l1_m": f"{train_l1:.6f}",
                      "val_l1_m": "" if val_l1 is None else f"{val_l1:.6f}",

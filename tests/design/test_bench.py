@@ -364,6 +364,8 @@ def test_the_medium_settings_are_the_quick_ones_scaled_up_and_every_box_distance
     assert m_train.bank.depth_count * m_train.bank.phases > q_train.bank.depth_count * q_train.bank.phases
     q_cfg, m_cfg = (load_train_config(s.train_config, list(s.train_config_sets)) for s in (quick, medium))
     assert m_cfg.epochs > q_cfg.epochs and m_cfg.model == q_cfg.model
+    # each network's batch norm is estimated over a whole pass of its training set
+    assert all(c.bn_batches * c.batch_size >= t.samples for c, t in ((q_cfg, q_train), (m_cfg, m_train)))
     box = load_recipe(medium.eval_recipe, list(medium.eval_sets))
     assert box.samples == len(box.scenes.distances) == len(set(box.scenes.distances))
     assert medium.seeds == quick.seeds == 2

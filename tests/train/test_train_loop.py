@@ -231,3 +231,31 @@ def test_batch_norm_statistics_are_re_estimated_with_the_final_weights():
     torch.testing.assert_close(first.running_mean, expected_mean)
     torch.testing.assert_close(first.running_var, expected_var)
     assert first.momentum == 0.1  # the training momentum is back
+
+
+@pytest.mark.parametrize("holdout, epochs_estimated", [(0.0, [3]), (0.3, [1, 2, 3])])
+def test_batch_norm_is_re_estimated_where_its_statistics_are_read(data, tmp_path, monkeypatch, holdout,
+                                                                 epochs_estimated):
+    # without a validation loss only the last epoch's statistics are ever read, so a
+    # benchmark can afford a whole pass there (few batches cost the W 0.8 cm on the box)
+    calls = []
+    real = loop.recompute_batch_norm
+
+    def counting(model, loader, device, amp, batches):
+        calls.append(batches)
+        real(model, loader, device, amp, batches)
+
+    monkeypatch.setattr(loop, "recompute_batch_norm", counting)
+    config = tiny_config(epochs=3, bn_batches=2, **{"data.val_fraction": holdout})
+    run = train_model(config, data, tmp_path / "run", progress=False)
+    assert len(calls) == len(epochs_estimated) and set(calls) == {2}
+    # the network kept is the one estimated after the last epoch: the same statistics again
+    model, config, _ = load_trained_model(run)
+    kept = {k: v.clone() for k, v in model.state_dict().items() if "running" in k}
+    train_set = loop.EventDepthDataset(data, crop=tuple(config.data.crop) or None, augment=config.data.augment,
+                                       seed=config.seed, split="train" if holdout else None, val_fraction=holdout)
+    train_set.set_epoch(config.epochs - 1)
+    real(model, loop._loader(train_set, config, loop._order(config.seed, config.epochs - 1, len(train_set))),
+         torch.device("cpu"), False, 2)
+    again = {k: v for k, v in model.state_dict().items() if "running" in k}
+    assert kept and all(torch.allclose(kept[k], again[k]) for k in kept)
