@@ -171,6 +171,7 @@ def run_design(args: argparse.Namespace) -> int:
 
         check_cost(bench, len(BUILTIN_APERTURES) + 1, args.allow_large)
     out = check_resumable_folder(args.out)
+    check_resumable_folder(out / "starts")  # replaced by this run's starts, so it must be ours
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
     mark_output_folder(out)
     # every core by default: the walls' FFTs take 1.45x less on 2 than on 1; the thread

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -396,9 +397,10 @@ def write_mask_svg(result: DesignResult, settings: DesignSettings, svg: Path) ->
 def write_design(result: DesignResult, settings: DesignSettings, out: Path,
                  starts: list[DesignResult] = ()) -> dict[str, Path]:
     """mask.svg, mask.stl, loss_curve.png, evolution.png and design.json into ``out``; with
-    several ``starts``, each one's mask as ``starts/seed-N.svg`` too."""
+    several ``starts``, each one's mask as ``starts/seed-N.svg`` too (the folder replaced
+    whole, and removed by a run of one start: an earlier run's starts are not candidates)."""
     from ..apertures import check_printability, export_stl, load_aperture
-    from ..io import write_json
+    from ..io import atomic_dir, is_optisim_output, write_json
     from .symmetry import tells_front_from_back
 
     svg = write_mask_svg(result, settings, out / "mask.svg")
@@ -409,10 +411,12 @@ def write_design(result: DesignResult, settings: DesignSettings, out: Path,
     export_stl(aperture, out / "mask.stl", nozzle_mm=settings.nozzle_mm)
     paths = {"svg": svg, "stl": out / "mask.stl", "loss": loss_curve(result, out / "loss_curve.png"),
              "evolution": evolution_strip(result, out / "evolution.png")}
-    if len(starts) > 1:
-        (out / "starts").mkdir(exist_ok=True)
-        for r in starts:
-            write_mask_svg(r, settings, out / "starts" / f"seed-{r.seed}.svg")
+    if len(starts) > 1:  # this run's starts only: an earlier run's in the folder are not its candidates
+        with atomic_dir(out / "starts") as folder:
+            for r in starts:
+                write_mask_svg(r, settings, folder / f"seed-{r.seed}.svg")
+    elif is_optisim_output(out / "starts"):
+        shutil.rmtree(out / "starts")
     write_json(out / "design.json", {
         "settings": dataclasses.asdict(settings), "seed": result.seed, "held_out_l1_m": result.held_out_l1_m,
         "starts": [{"seed": r.seed, "held_out_l1_m": r.held_out_l1_m,

@@ -127,6 +127,24 @@ def test_several_starts_keep_the_one_whose_network_reads_held_out_layouts_best(c
     assert not (tmp_path / "one" / "starts").exists()
 
 
+def test_a_rerun_leaves_only_its_own_starts_as_candidates(cli, tmp_path):
+    out = tmp_path / "d"
+
+    def design(*extra):
+        return cli("design", "aperture", "--out", out, "--tiny", "--steps", "0", "--no-bench", *extra)
+
+    assert design("--seed", "3", "--starts", "3").code == 0
+    assert design("--seed", "5", "--starts", "2").code == 0
+    assert sorted(p.name for p in (out / "starts").glob("*.svg")) == ["seed-5.svg", "seed-6.svg"]
+    assert design("--seed", "5").code == 0
+    assert not (out / "starts").exists()
+    # a folder of the user's own by that name is refused before any work, and kept
+    (out / "starts").mkdir()
+    (out / "starts" / "notes.txt").write_text("mine")
+    assert_one_line_error(design("--seed", "5", "--starts", "2"), "starts", "not written by optisim")
+    assert (out / "starts" / "notes.txt").read_text() == "mine"
+
+
 def test_no_steps_write_the_printable_start_a_design_is_measured_against(cli, tmp_path):
     result = cli("design", "aperture", "--out", tmp_path / "start", "--tiny", "--seed", "3", "--steps", "0",
                  "--no-bench")
