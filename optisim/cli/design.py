@@ -58,7 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--no-bench", action="store_true", help="skip the benchmark beside the six masks")
     a.add_argument("--bench", choices=["quick", "medium"], default="quick",
                    help="settings of the benchmark beside the six masks: quick (the default, within the 30-minute "
-                        "CPU budget, tells no mask apart) or medium (tells masks apart: about 45 min on 2 cores, "
+                        "CPU budget, tells no mask apart) or medium (tells masks apart: about 46 min on 2 cores, "
                         "11 with the --bench-out of an earlier --medium run)")
     a.add_argument("--seeds", type=int, default=None, help="training seeds of the benchmark (its settings' default)")
     a.add_argument("--bench-out", type=Path, default=None,

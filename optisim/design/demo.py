@@ -52,8 +52,9 @@ def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> tuple[Pat
     result = run_config(settings, APERTURE, FOCUS, str(out), executor=LocalExecutor(workers), progress=True)
     work = Path(result["_dir"])
     print("3/3 report")
-    show_dataset(work / "train", out / "training_samples.png", count=4)
-    show_dataset(work / "benchmark", out / "benchmark_samples.png", count=3)
+    datasets = result["learned"]["datasets"]
+    show_dataset(work / datasets["train"], out / "training_samples.png", count=4)
+    show_dataset(work / datasets["benchmark"], out / "benchmark_samples.png", count=3)
     # the report links figures by file name: those made in sub-folders are copied beside it
     nested = {out / "psf_bank" / "contact_sheet.png": "psf_contact_sheet.png",
               work / "run" / "loss_curve.png": "loss_curve.png", work / "eval" / "samples.png": "eval_samples.png"}

@@ -120,16 +120,16 @@ class BenchSettings:
     @classmethod
     def medium(cls) -> BenchSettings:
         """The CPU settings that tell masks apart at one focus distance: four times the
-        quick training set, a denser bank, 12 epochs, every box distance once and half of
-        the clutter and edges sets; the six masks at one focus in 33 minutes on 2 cores
-        (README)."""
+        quick training set, a denser bank, 12 epochs, and the whole rendered sets (the box
+        at every distance in both motion phases, every clutter and edges scene: rendering
+        them costs under a minute per configuration, and halves of them widened the
+        intervals by 20-50 %, README); the six masks at one focus in about 35 minutes on
+        2 cores."""
         quick = cls.quick()
         return dataclasses.replace(
             quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
                                "bank.phases=4", *SMALL_SET_LAYOUTS),
-            train_config_sets=("epochs=12",), eval_sets=("samples=21", "shard_size=7"),
-            scenes=(BenchScene("clutter_eval", ("samples=16", "shard_size=8")),
-                    BenchScene("edges_eval", ("samples=12", "shard_size=6"))))
+            train_config_sets=("epochs=12",), eval_sets=(), scenes=ZERO_SHOT_SCENES)
 
     @classmethod
     def tiny(cls) -> BenchSettings:
@@ -157,11 +157,16 @@ def unique_name(aperture) -> str:
     return aperture.name if builtin else f"{aperture.name}-{aperture.sha256[:8]}"
 
 
+#: What a cached result holds; a result of another format is computed again (2: the
+#: datasets' folders, named by their recipes).
+RESULT_FORMAT = 2
+
+
 def config_key(settings: BenchSettings, aperture, focus: float) -> str:
     from ..render.psf import PSF_MODEL
 
     return stable_hash({"settings": to_dict(settings), "aperture_sha256": aperture.sha256, "focus": focus,
-                        "psf_model": PSF_MODEL, "version": __version__})
+                        "psf_model": PSF_MODEL, "version": __version__, "format": RESULT_FORMAT})
 
 
 def psfs_and_criteria(settings: BenchSettings, aperture, focus: float) -> tuple[np.ndarray, dict]:
@@ -195,6 +200,14 @@ def psfs_and_criteria(settings: BenchSettings, aperture, focus: float) -> tuple[
         "pixel_pitch_m": pitch,
     }
     return psfs, result
+
+
+def dataset_folder(stem: str, recipe) -> str:
+    """A dataset's folder in its configuration's: the stem and the start of the hash of its
+    recipe but the aperture (the configuration's folder names that), so the datasets of
+    other settings (``--quick`` and ``--medium``, a set grown or halved, another version's
+    recipes) are built beside it in one ``--out`` rather than meeting it."""
+    return f"{stem}-{stable_hash({**to_dict(recipe), 'aperture': None, 'version': __version__})[:8]}"
 
 
 def run_name(seed: int) -> str:
@@ -269,12 +282,16 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     scenes = []
     with (executor or LocalExecutor(1)) as pool:
         train_recipe = load_recipe(settings.train_recipe, [*common, *settings.train_sets])
-        build_dataset(train_recipe, work / "train", pool, resume=True, **quiet)
+        train = work / dataset_folder("train", train_recipe)
+        build_dataset(train_recipe, train, pool, resume=True, **quiet)
         eval_recipe = load_recipe(settings.eval_recipe, [*common, *settings.eval_sets])
-        build_dataset(eval_recipe, work / "benchmark", pool, resume=True, **quiet)
+        box = work / dataset_folder("benchmark", eval_recipe)
+        build_dataset(eval_recipe, box, pool, resume=True, **quiet)
+        scene_dirs = {}
         for scene in settings.scenes:
             recipe = load_recipe(scene.recipe, [*common, *scene.sets])
-            build_dataset(recipe, work / f"scene_{recipe.name}", pool, resume=True, **quiet)
+            scene_dirs[recipe.name] = work / dataset_folder(f"scene_{recipe.name}", recipe)
+            build_dataset(recipe, scene_dirs[recipe.name], pool, resume=True, **quiet)
             scenes.append(recipe.name)
     errors, tables, first, profiles = [], [], None, []
     scene_errors: dict[str, list] = {name: [] for name in scenes}
@@ -282,22 +299,24 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     scene_profiles: dict[str, list] = {name: [] for name in scenes}
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
-        run = trained_run(config, work / "train", work / run_name(seed), progress)
+        run = trained_run(config, train, work / run_name(seed), progress)
         # figures for the first seed only: the report shows one
-        metrics = evaluate(run, work / "benchmark", work / ("eval" if seed == 0 else f"eval_seed{seed}"),
+        metrics = evaluate(run, box, work / ("eval" if seed == 0 else f"eval_seed{seed}"),
                            plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
         profiles.append(metrics["by_depth"])
         errors.append(_sample_errors(metrics))
         for name in scenes:
-            m = evaluate(run, work / f"scene_{name}", work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
+            m = evaluate(run, scene_dirs[name], work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
             scene_first.setdefault(name, m)
             scene_errors[name].append(_sample_errors(m))
             scene_profiles[name].append(m["by_depth"])
     by_distance = [{**row, "l1_m": float(np.mean([t[i]["l1_m"] for t in tables])),
                     "l1_by_seed_m": [t[i]["l1_m"] for t in tables]} for i, row in enumerate(tables[0])]
     return {**errors_summary(np.asarray(errors, dtype=np.float64), first), "seeds": settings.seeds,
+            "datasets": {"train": train.name, "benchmark": box.name,
+                         **{f"scene_{name}": folder.name for name, folder in scene_dirs.items()}},
             "by_object_distance": by_distance, "by_depth": depth_profile(profiles),
             "scenes": {name: {**errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name]),
                               "by_depth": depth_profile(scene_profiles[name])} for name in scenes}}

@@ -112,6 +112,39 @@ def test_the_error_by_depth_holds_each_seeds_error(bench):
             assert all(row["l1_m"] == pytest.approx(np.mean(row["l1_by_seed_m"])) for row in profile)
 
 
+def dataset(work: pathlib.Path, stem: str) -> pathlib.Path:
+    """A configuration's one dataset of that stem (its folder name ends in its recipe's hash)."""
+    (folder,) = work.glob(f"{stem}-*")
+    return folder
+
+
+@pytest.mark.slow
+def test_settings_of_another_size_build_beside_the_cached_ones(bench, monkeypatch, tmp_path):
+    """A benchmark folder takes a rerun whose rendered sets differ (--quick and --medium
+    into one --out, a set grown): the new set is built beside the old, which stays, and
+    the networks trained on the unchanged training set are taken up."""
+    import optisim.train.loop as loop
+    from optisim.design.run import BenchSettings, run_benchmark
+    from optisim.factory.executors import LocalExecutor
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    (before,) = work.glob("benchmark-*")
+    calls = []
+    real = loop.train_model
+    monkeypatch.setattr(loop, "train_model", lambda *a, **k: calls.append(k.get("resume")) or real(*a, **k))
+    settings = dataclasses.replace(BenchSettings.tiny(), eval_sets=("samples=3", "shard_size=3",
+                                                                    "scenes.distances=[0.8,1.2,1.6]"))
+    with LocalExecutor(1) as pool:
+        (result,) = run_benchmark(settings, ["w"], [0.5], out, pool, progress=False)
+    assert calls == [True, True]  # both seeds taken up, none trained again
+    assert np.asarray(result["learned"]["errors_m"]).shape == (2, 3)
+    grown = work / result["learned"]["datasets"]["benchmark"]
+    assert grown != before and sorted(work.glob("benchmark-*")) == sorted([before, grown])
+    assert (before / "manifest.json").is_file()  # the earlier set is left as it was
+
+
 def vee_folder(bench) -> str:
     """The user's mask's configuration folder at 0.5 m: its name and the start of its sha256."""
     (folder,) = [p.name for p in (bench[0] / "configs").glob("vee-*_zf0.50")]
@@ -179,7 +212,7 @@ def test_every_mask_sees_the_same_scenes(bench):
 
     configs = bench[0] / "configs"
     for folder in ("benchmark", "scene_clutter_eval"):
-        a, b = (EventDepthDataset(configs / name / folder) for name in ("w_zf0.50", vee_folder(bench)))
+        a, b = (EventDepthDataset(dataset(configs / name, folder)) for name in ("w_zf0.50", vee_folder(bench)))
         assert len(a) == len(b) == 2
         for i in range(len(a)):
             assert np.array_equal(a[i]["depth"], b[i]["depth"]) and a[i]["depth"].std() > 0
@@ -202,9 +235,10 @@ def test_a_rerun_with_another_scene_reuses_the_trained_networks(bench, monkeypat
     shutil.copytree(bench[0], out)
     work = out / "configs" / "w_zf0.50"
     config = load_train_config("quick", [*BenchSettings.tiny().train_config_sets, "seed=0"])
-    assert loop.can_resume(work / "run", config, work / "train")
-    assert not loop.can_resume(work / "run", dataclasses.replace(config, epochs=2), work / "train")
-    assert not loop.can_resume(work / "run", config, work / "benchmark")  # another dataset
+    train = dataset(work, "train")
+    assert loop.can_resume(work / "run", config, train)
+    assert not loop.can_resume(work / "run", dataclasses.replace(config, epochs=2), train)
+    assert not loop.can_resume(work / "run", config, dataset(work, "benchmark"))  # another dataset
     checkpoints = sorted((out / "configs" / "w_zf0.50").glob("run*/checkpoint.safetensors"))
     assert len(checkpoints) == 2
     before = [p.stat().st_mtime_ns for p in checkpoints]
@@ -346,13 +380,13 @@ def test_the_small_runs_train_on_the_layouts_their_figures_were_measured_with():
     assert shapes(load_recipe("planar_wall").layout) != few_large
 
 
-def test_the_medium_settings_are_the_quick_ones_scaled_up_and_every_box_distance_once():
+def test_the_medium_settings_are_the_quick_ones_scaled_up_on_the_whole_rendered_sets():
     """--medium is the CPU setting the README's separated ranking was measured with: more
-    training samples and epochs than --quick on the same layouts, and an evaluation that
-    renders each of the box benchmark's distances exactly once."""
+    training samples and epochs than --quick on the same layouts, evaluated on every sample
+    of the rendered sets."""
     from optisim.cli import build_parser
     from optisim.cli.bench import bench_settings
-    from optisim.design.run import BenchSettings
+    from optisim.design.run import BenchSettings, sweep_distances
     from optisim.factory.recipe import load_recipe
     from optisim.train.config import load_train_config
 
@@ -366,14 +400,16 @@ def test_the_medium_settings_are_the_quick_ones_scaled_up_and_every_box_distance
     assert m_cfg.epochs > q_cfg.epochs and m_cfg.model == q_cfg.model
     # each network's batch norm is estimated over a whole pass of its training set
     assert all(c.bn_batches * c.batch_size >= t.samples for c, t in ((q_cfg, q_train), (m_cfg, m_train)))
+    # the whole rendered sets: the box at every distance in both motion phases, every
+    # scene beyond it (the quick run has no time for those)
     box = load_recipe(medium.eval_recipe, list(medium.eval_sets))
-    assert box.samples == len(box.scenes.distances) == len(set(box.scenes.distances))
+    distances = box.scenes.distances
+    assert box.samples == 2 * len(distances) == 2 * len(set(distances))
+    assert sorted(sweep_distances(medium.eval_recipe, medium.eval_sets)[1]) == sorted(2 * list(distances))
     assert medium.seeds == quick.seeds == 2
-    # and the zero-shot scenes beyond the box, half of each set (the quick run has no time for them)
     full = {s.recipe: load_recipe(s.recipe).samples for s in BenchSettings().scenes}
     assert list(full) == ["clutter_eval", "edges_eval"] and quick.scenes == ()
-    for scene in medium.scenes:
-        assert load_recipe(scene.recipe, list(scene.sets)).samples == full[scene.recipe] // 2
+    assert {s.recipe: load_recipe(s.recipe, list(s.sets)).samples for s in medium.scenes} == full
 
 
 def test_bench_size_flags_exclude_each_other(cli):

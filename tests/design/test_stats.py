@@ -221,10 +221,11 @@ def test_the_box_sweep_comes_from_the_recipe_and_random_scenes_have_none():
     from optisim.design.run import BenchSettings, sweep_distances, with_sweeps
 
     medium = BenchSettings.medium()
-    name, box = sweep_distances(medium.eval_recipe, medium.eval_sets)
+    name, box = sweep_distances(medium.eval_recipe, ("samples=21",))
     assert name == "box_obstacle_eval" and box == pytest.approx(np.round(np.arange(0.5, 2.51, 0.1), 2))
-    assert sweep_distances("box_obstacle_eval", ())[1] == box * 2  # the full set: every distance twice
+    assert sweep_distances(medium.eval_recipe, medium.eval_sets)[1] == box * 2  # the full set: every distance twice
+    box = box * 2
     cached = {"aperture": "w", "focus_distance": 0.5,  # a result cached before sweeps were recorded
-              "learned": {"errors_m": [[0.1] * 21], "scenes": {"clutter_eval": {"errors_m": [[0.2] * 16]}}}}
+              "learned": {"errors_m": [[0.1] * 42], "scenes": {"clutter_eval": {"errors_m": [[0.2] * 32]}}}}
     learned = with_sweeps(cached, medium)["learned"]
     assert learned["sample_distances_m"] == box and learned["scenes"]["clutter_eval"]["sample_distances_m"] is None
