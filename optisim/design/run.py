@@ -123,7 +123,7 @@ class BenchSettings:
         quick training set, a denser bank, 12 epochs, and the whole rendered sets (the box
         at every distance in both motion phases, every clutter and edges scene: rendering
         them costs under a minute per configuration, and halves of them widened the
-        intervals by 16-49 %, README); the six masks at one focus in about 35 minutes on
+        intervals by 16-49 %, README); the six masks at one focus in about 34 minutes on
         2 cores."""
         quick = cls.quick()
         return dataclasses.replace(
