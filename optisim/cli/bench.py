@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     size = a.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="a CPU-sized run (small datasets, the quick network)")
     size.add_argument("--medium", action="store_true",
-                      help="CPU settings that tell masks apart at one focus distance (about 34 min for the six masks "
+                      help="CPU settings that tell masks apart at one focus distance (12-33 min for the six masks "
                            "on 2 cores; README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
     a.add_argument("--no-learned", action="store_true", help="analytic criteria and printability only")

@@ -123,8 +123,8 @@ class BenchSettings:
         quick training set, a denser bank, 12 epochs, and the whole rendered sets (the box
         at every distance in both motion phases, every clutter and edges scene: rendering
         them costs under a minute per configuration, and halves of them widened the
-        intervals by 16-49 %, README); the six masks at one focus in about 34 minutes on
-        2 cores."""
+        intervals by 16-49 %, README); the six masks at one focus in 12.4 minutes on
+        2 cores (README)."""
         quick = cls.quick()
         return dataclasses.replace(
             quick, train_sets=("augment.flip_horizontal=0.0", "samples=400", "shard_size=50", "bank.depth_count=24",
