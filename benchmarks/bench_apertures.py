@@ -3,9 +3,9 @@ it: the command in a fresh process, every core, report written.
 
 Target: ``--quick``, 6 apertures x 3 focus distances, at most 15 minutes on 2 CPU cores, the
 training seeds included (issues #12 and #16). ``--medium``, the six at one focus distance, has
-no target (README: 12.4 minutes on the
-latest installation). Prints each configuration's line as it finishes, the total, and the
-machine's load before and after (a loaded machine slows every figure). Cold: the banks are
+no target (README: 12.4 minutes on the latest installation). Prints each configuration's line
+as it finishes, the total, and the machine's load before and after (a loaded machine slows
+every figure). Cold: the banks are
 built in a fresh cache, as on a first run. ``--keep DIR`` keeps the benchmark folder (its
 report, and a cache that ``design aperture --bench-out DIR`` reuses); by default it is removed.
 
