@@ -233,9 +233,8 @@ def test_batch_norm_statistics_are_re_estimated_with_the_final_weights():
     assert first.momentum == 0.1  # the training momentum is back
 
 
-@pytest.mark.parametrize("holdout, epochs_estimated", [(0.0, [3]), (0.3, [1, 2, 3])])
-def test_batch_norm_is_re_estimated_where_its_statistics_are_read(data, tmp_path, monkeypatch, holdout,
-                                                                 epochs_estimated):
+@pytest.mark.parametrize("holdout, estimates", [(0.0, 1), (0.3, 3)])  # 3 epochs: the last, or each
+def test_batch_norm_is_re_estimated_where_its_statistics_are_read(data, tmp_path, monkeypatch, holdout, estimates):
     # without a validation loss only the last epoch's statistics are ever read, so a
     # benchmark can afford a whole pass there (few batches cost the W 0.8 cm on the box)
     calls = []
@@ -248,7 +247,7 @@ def test_batch_norm_is_re_estimated_where_its_statistics_are_read(data, tmp_path
     monkeypatch.setattr(loop, "recompute_batch_norm", counting)
     config = tiny_config(epochs=3, bn_batches=2, **{"data.val_fraction": holdout})
     run = train_model(config, data, tmp_path / "run", progress=False)
-    assert len(calls) == len(epochs_estimated) and set(calls) == {2}
+    assert len(calls) == estimates and set(calls) == {2}
     # the network kept is the one estimated after the last epoch: the same statistics again
     model, config, _ = load_trained_model(run)
     kept = {k: v.clone() for k, v in model.state_dict().items() if "running" in k}
