@@ -279,7 +279,6 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
               f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
     quiet = {"progress": progress, "log": (print if progress else lambda s: None)}
-    scenes = []
     with (executor or LocalExecutor(1)) as pool:
         train_recipe = load_recipe(settings.train_recipe, [*common, *settings.train_sets])
         train = work / dataset_folder("train", train_recipe)
@@ -287,16 +286,15 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         eval_recipe = load_recipe(settings.eval_recipe, [*common, *settings.eval_sets])
         box = work / dataset_folder("benchmark", eval_recipe)
         build_dataset(eval_recipe, box, pool, resume=True, **quiet)
-        scene_dirs = {}
+        scene_dirs = {}  # by recipe name, in the settings' order
         for scene in settings.scenes:
             recipe = load_recipe(scene.recipe, [*common, *scene.sets])
             scene_dirs[recipe.name] = work / dataset_folder(f"scene_{recipe.name}", recipe)
             build_dataset(recipe, scene_dirs[recipe.name], pool, resume=True, **quiet)
-            scenes.append(recipe.name)
     errors, tables, first, profiles = [], [], None, []
-    scene_errors: dict[str, list] = {name: [] for name in scenes}
+    scene_errors: dict[str, list] = {name: [] for name in scene_dirs}
     scene_first: dict[str, dict] = {}
-    scene_profiles: dict[str, list] = {name: [] for name in scenes}
+    scene_profiles: dict[str, list] = {name: [] for name in scene_dirs}
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
         run = trained_run(config, train, work / run_name(seed), progress)
@@ -307,8 +305,8 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         tables.append(metrics.get("by_object_distance") or [])
         profiles.append(metrics["by_depth"])
         errors.append(_sample_errors(metrics))
-        for name in scenes:
-            m = evaluate(run, scene_dirs[name], work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
+        for name, folder in scene_dirs.items():
+            m = evaluate(run, folder, work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
             scene_first.setdefault(name, m)
             scene_errors[name].append(_sample_errors(m))
             scene_profiles[name].append(m["by_depth"])
@@ -319,7 +317,7 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
                          **{f"scene_{name}": folder.name for name, folder in scene_dirs.items()}},
             "by_object_distance": by_distance, "by_depth": depth_profile(profiles),
             "scenes": {name: {**errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name]),
-                              "by_depth": depth_profile(scene_profiles[name])} for name in scenes}}
+                              "by_depth": depth_profile(scene_profiles[name])} for name in scene_dirs}}
 
 
 def depth_profile(per_seed: list[list[dict]]) -> list[dict]:

@@ -141,7 +141,8 @@ def test_a_rerun_leaves_only_its_own_starts_as_candidates(cli, tmp_path):
     # a folder of the user's own by that name is refused before any work, and kept
     (out / "starts").mkdir()
     (out / "starts" / "notes.txt").write_text("mine")
-    assert_one_line_error(design("--seed", "5", "--starts", "2"), "starts", "not written by optisim")
+    for starts in ("2", "1"):  # replaced by several starts, removed by one: neither touches it
+        assert_one_line_error(design("--seed", "5", "--starts", starts), "starts", "not written by optisim")
     assert (out / "starts" / "notes.txt").read_text() == "mine"
 
 
