@@ -118,6 +118,23 @@ def number(low: float | None = None, high: float | None = None, *, low_open: boo
     return parse
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity, which a container narrows)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def threads(text: str) -> int:
+    """A thread count from 1 to the usable cores: more threads than cores only wait on each
+    other (a design's step ran 20x slower)."""
+    value = integer(1)(text)
+    if value > usable_cores():
+        raise argparse.ArgumentTypeError(f"{value}: more than this machine's {usable_cores()} cores")
+    return value
+
+
 def integer(low: int | None = None, high: int | None = None) -> Callable[[str], int]:
     """An integer in [low, high)."""
 

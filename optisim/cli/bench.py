@@ -56,8 +56,8 @@ def bench_settings(args: argparse.Namespace):
 
 
 def check_cost(settings, configurations: int, allow_large: bool) -> None:
-    """Refuse a benchmark whose networks would train beyond the limit (cached configurations
-    count too: the limit is on the request, as it can be estimated before any work)."""
+    """Refuse a benchmark whose networks would train beyond the limit: ``configurations``
+    are those without a cached result, which a rerun does not train again."""
     checks.check_limit("bench_training", configurations * settings.training_passes(), allow_large,
                        f"{configurations} configuration(s) x {settings.seeds} seed(s)")
 
@@ -67,7 +67,7 @@ def run_apertures(args: argparse.Namespace) -> int:
 
     from ..apertures import export_stl, load_aperture
     from ..design.report import best_sentence, best_rows, summary_rows, write_report
-    from ..design.run import run_benchmark
+    from ..design.run import run_benchmark, uncached
     from ..errors import OptisimError
     from ..factory.executors import make_executor
     from ..io import check_resumable_folder, mark_output_folder
@@ -94,7 +94,7 @@ def run_apertures(args: argparse.Namespace) -> int:
 
         settings = dataclasses.replace(settings, camera=from_dict(CameraConfig, load_toml(args.camera),
                                                                   f"{args.camera}: "))
-    check_cost(settings, len(apertures) * len(focuses), args.allow_large)
+    check_cost(settings, uncached(settings, apertures, focuses, args.out), args.allow_large)
     mark_output_folder(args.out)
     with make_executor(args.executor, args.workers, args.address) as executor:
         results = run_benchmark(settings, apertures, focuses, args.out, executor)

@@ -64,9 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--bench-out", type=Path, default=None,
                    help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' (or --medium) "
                         "directory with the same settings reuses its six masks' results")
-    a.add_argument("--threads", type=checks.integer(1, 1025), default=os.cpu_count() or 1,
-                   help="CPU threads of the optimisation, 1 to 1024 (default: every core, %(default)s here); two "
-                        "designs side by side want 1 each: more threads than cores run 20x slower")
+    a.add_argument("--threads", type=checks.threads, default=checks.usable_cores(),
+                   help="CPU threads of the optimisation, 1 to this machine's cores (default: every core, "
+                        "%(default)s here); two designs side by side want 1 each: more threads than cores ran 20x "
+                        "slower")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
     checks.add_allow_large(a)
@@ -166,13 +167,15 @@ def run_design(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
     bench = benchmark_settings(args)
-    if not args.no_bench:
-        from .bench import check_cost
-
-        check_cost(bench, len(BUILTIN_APERTURES) + 1, args.allow_large)
     out = check_resumable_folder(args.out)
     check_resumable_folder(out / "starts")  # replaced by this run's starts, so it must be ours
     bench_out = check_resumable_folder(args.bench_out or out / "benchmark")
+    if not args.no_bench:
+        from ..design.run import uncached
+        from .bench import check_cost
+
+        # the six masks cached there are not trained again; the designed one always is
+        check_cost(bench, uncached(bench, list(BUILTIN_APERTURES), [settings.focus], bench_out) + 1, args.allow_large)
     mark_output_folder(out)
     # every core by default: the walls' FFTs take 1.45x less on 2 than on 1; the thread
     # count fixes the order of the sums, so a design repeats on one machine at one count

@@ -30,8 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override a sensor setting, e.g. --set refractory_period=0 (repeatable)")
     p.add_argument("--seed", type=checks.seed, default=0, help="seed of mismatch and noise, 0 to 2^32-1 (default: 0)")
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="torch device (default: cpu)")
-    p.add_argument("--threads", type=checks.integer(1, 1025), default=1,
-                   help="CPU threads of the emulator, 1 to 1024 (default: 1; another core compresses and writes "
+    p.add_argument("--threads", type=checks.threads, default=1,
+                   help="CPU threads of the emulator, 1 to this machine's cores (default: 1; another core compresses and writes "
                    "the file)")
     p.add_argument("--channel", default=None, help="EXR channel to read (default: the only one)")
     checks.add_overwrite(p, "an existing output file")

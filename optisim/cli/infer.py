@@ -35,20 +35,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--exr", action="store_true", help="also write float32 EXR depth in metres")
     p.add_argument("--no-png", action="store_true", help="do not write the 16-bit PNG depth")
     p.add_argument("--no-preview", action="store_true", help="do not write preview.gif")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads of the network (default: the runtime's)")
+    p.add_argument("--threads", type=checks.threads, default=None,
+                   help="CPU threads of the network, 1 to this machine's cores (default: the runtime's)")
     p.set_defaults(func=run_infer)
 
 
 def run_infer(args: argparse.Namespace) -> int:
     import sys
 
-    from ..errors import OptisimError
     from ..infer import InferSettings, infer_recording
     from ..io import check_output_folder
     from .convert import parse_size
 
-    if args.threads is not None and args.threads < 1:
-        raise OptisimError(f"--threads must be at least 1, got {args.threads}")
     check_output_folder(args.out, overwrite=args.overwrite)  # before the network loads
     settings = InferSettings(window=args.window, start=args.start, end=args.end, png=not args.no_png,
                              exr=args.exr, preview=not args.no_preview)

@@ -52,18 +52,19 @@ def run_demo(out: str | Path, workers: int = 2, tiny: bool = False) -> tuple[Pat
     result = run_config(settings, APERTURE, FOCUS, str(out), executor=LocalExecutor(workers), progress=True)
     work = Path(result["_dir"])
     print("3/3 report")
-    datasets = result["learned"]["datasets"]
+    learned = result["learned"]
+    datasets = learned["datasets"]
     show_dataset(work / datasets["train"], out / "training_samples.png", count=4)
     show_dataset(work / datasets["benchmark"], out / "benchmark_samples.png", count=3)
     # the report links figures by file name: those made in sub-folders are copied beside it
     nested = {out / "psf_bank" / "contact_sheet.png": "psf_contact_sheet.png",
-              work / "run" / "loss_curve.png": "loss_curve.png", work / "eval" / "samples.png": "eval_samples.png"}
+              work / learned["runs"][0] / "loss_curve.png": "loss_curve.png",
+              work / learned["box_evaluation"] / "samples.png": "eval_samples.png"}
     for source, name in nested.items():
         if source.is_file():
             shutil.copyfile(source, out / name)
     extra = [out / name for name in ("psf_contact_sheet.png", "training_samples.png", "benchmark_samples.png",
                                      "loss_curve.png", "eval_samples.png")]
-    learned = result["learned"]
     headline = (f"L1 {100 * learned['l1_m']:.1f} cm ({learned['l1_pct_of_range']:.1f} % of the range), against "
                 f"{100 * learned['baseline_l1_m']:.1f} cm for predicting the mean training depth everywhere")
     notes = [f"W aperture at Z_f = {FOCUS} m: composed planar-wall training set of the factory, the quick network, "

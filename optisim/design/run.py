@@ -158,8 +158,8 @@ def unique_name(aperture) -> str:
 
 
 #: What a cached result holds; a result of another format is computed again (2: the
-#: datasets' folders, named by their recipes).
-RESULT_FORMAT = 2
+#: datasets' folders, named by their recipes; 3: the runs' and evaluations' folders too).
+RESULT_FORMAT = 3
 
 
 def config_key(settings: BenchSettings, aperture, focus: float) -> str:
@@ -210,9 +210,12 @@ def dataset_folder(stem: str, recipe) -> str:
     return f"{stem}-{stable_hash({**to_dict(recipe), 'aperture': None, 'version': __version__})[:8]}"
 
 
-def run_name(seed: int) -> str:
-    """The run directory of a training seed (seed 0 keeps the plain name the demo reads)."""
-    return "run" if seed == 0 else f"run_seed{seed}"
+def run_folder(config, train: Path) -> str:
+    """A training run's folder in its configuration's: the seed and the start of the hash of
+    its training config and its data's folder, so the runs of other settings (``--quick``
+    after ``--medium``) are kept beside each other and each is taken up when its settings
+    come back, rather than one replacing the other at every switch."""
+    return f"run_seed{config.seed}-{stable_hash({'config': to_dict(config), 'data': train.name})[:8]}"
 
 
 def remove_partial_run(run_dir: Path) -> None:
@@ -291,22 +294,23 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
             recipe = load_recipe(scene.recipe, [*common, *scene.sets])
             scene_dirs[recipe.name] = work / dataset_folder(f"scene_{recipe.name}", recipe)
             build_dataset(recipe, scene_dirs[recipe.name], pool, resume=True, **quiet)
-    errors, tables, first, profiles = [], [], None, []
+    errors, tables, first, profiles, runs = [], [], None, [], []
     scene_errors: dict[str, list] = {name: [] for name in scene_dirs}
     scene_first: dict[str, dict] = {}
     scene_profiles: dict[str, list] = {name: [] for name in scene_dirs}
     for seed in range(settings.seeds):
         config = load_train_config(settings.train_config, [*settings.train_config_sets, f"seed={seed}"])
-        run = trained_run(config, train, work / run_name(seed), progress)
+        run = trained_run(config, train, work / run_folder(config, train), progress)
+        runs.append(run.name)
+        # an evaluation's folder names its set and its run, so those of other settings are kept;
         # figures for the first seed only: the report shows one
-        metrics = evaluate(run, box, work / ("eval" if seed == 0 else f"eval_seed{seed}"),
-                           plots=seed == 0, progress=progress)
+        metrics = evaluate(run, box, work / f"eval_{box.name}_{run.name}", plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
         profiles.append(metrics["by_depth"])
         errors.append(_sample_errors(metrics))
         for name, folder in scene_dirs.items():
-            m = evaluate(run, folder, work / f"eval_{name}_seed{seed}", plots=False, progress=progress)
+            m = evaluate(run, folder, work / f"eval_{folder.name}_{run.name}", plots=False, progress=progress)
             scene_first.setdefault(name, m)
             scene_errors[name].append(_sample_errors(m))
             scene_profiles[name].append(m["by_depth"])
@@ -315,6 +319,7 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     return {**errors_summary(np.asarray(errors, dtype=np.float64), first), "seeds": settings.seeds,
             "datasets": {"train": train.name, "benchmark": box.name,
                          **{f"scene_{name}": folder.name for name, folder in scene_dirs.items()}},
+            "runs": runs, "box_evaluation": f"eval_{box.name}_{runs[0]}",
             "by_object_distance": by_distance, "by_depth": depth_profile(profiles),
             "scenes": {name: {**errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name]),
                               "by_depth": depth_profile(scene_profiles[name])} for name in scene_dirs}}
@@ -334,6 +339,24 @@ def _sample_errors(metrics: dict) -> list[float]:
     return [np.nan if e is None else e for e in metrics["by_sample_l1_m"]]
 
 
+def cached_result(settings: BenchSettings, aperture, focus: float, out_dir: str | Path) -> dict | None:
+    """The result an earlier run of these settings left for this configuration in
+    ``out_dir``, or None where there is none (or it is of other settings)."""
+    cached = Path(out_dir) / "configs" / config_name(aperture, focus) / "result.json"
+    if not cached.is_file():
+        return None
+    result = read_json(cached)
+    return result if result.get("key") == config_key(settings, aperture, focus) else None
+
+
+def uncached(settings: BenchSettings, apertures: list[str], focuses: list[float], out_dir: str | Path) -> int:
+    """How many of these configurations have no cached result in ``out_dir``: those a run
+    computes, and trains networks for (the benchmark's limit counts these)."""
+    from ..apertures import load_aperture
+
+    return sum(cached_result(settings, load_aperture(a), f, out_dir) is None for a in apertures for f in focuses)
+
+
 def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_dir: str, executor=None,
                progress: bool = False) -> dict:
     """Compute (or read from the cache) one configuration's result; returns it.
@@ -347,11 +370,9 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     aperture = load_aperture(aperture_source)
     work = Path(out_dir) / "configs" / config_name(aperture, focus)
     key = config_key(settings, aperture, focus)
-    cached = work / "result.json"
-    if cached.is_file():
-        result = read_json(cached)
-        if result.get("key") == key:
-            return {**with_sweeps(result, settings), "cached": True, "_dir": str(work)}
+    result = cached_result(settings, aperture, focus, out_dir)
+    if result is not None:
+        return {**with_sweeps(result, settings), "cached": True, "_dir": str(work)}
     work.mkdir(parents=True, exist_ok=True)
     t_start = t0 = time.perf_counter()
     psfs, crit = psfs_and_criteria(settings, aperture, focus)
@@ -382,7 +403,7 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
         result["learned"] = learned_error(settings, aperture_source, focus, work, executor, progress)
         result["seconds"]["learned"] = round(time.perf_counter() - t0, 1)
     result["seconds"]["total"] = round(time.perf_counter() - t_start, 1)
-    write_json(cached, result)
+    write_json(work / "result.json", result)
     return {**with_sweeps(result, settings), "cached": False, "_dir": str(work)}
 
 

@@ -99,9 +99,10 @@ def test_the_error_by_depth_holds_each_seeds_error(bench):
     assert "error_by_depth.png" in (out / "report.md").read_text() and (out / "error_by_depth.png").is_file()
     for r in json.loads((out / "results.json").read_text()):
         folder = out / "configs" / config_name(load_aperture(r["aperture_source"]), r["focus_distance"])
-        for profile, evals in ((r["learned"]["by_depth"], ["eval", "eval_seed1"]),
-                               (r["learned"]["scenes"]["clutter_eval"]["by_depth"],
-                                ["eval_clutter_eval_seed0", "eval_clutter_eval_seed1"])):
+        runs, datasets = r["learned"]["runs"], r["learned"]["datasets"]
+        for profile, data in ((r["learned"]["by_depth"], datasets["benchmark"]),
+                              (r["learned"]["scenes"]["clutter_eval"]["by_depth"], datasets["scene_clutter_eval"])):
+            evals = [f"eval_{data}_{run}" for run in runs]
             pixels = np.array([row["pixels"] for row in profile], dtype=np.float64)
             assert len(profile) > 1
             for seed, name in enumerate(evals):
@@ -143,6 +144,35 @@ def test_settings_of_another_size_build_beside_the_cached_ones(bench, monkeypatc
     grown = work / result["learned"]["datasets"]["benchmark"]
     assert grown != before and sorted(work.glob("benchmark-*")) == sorted([before, grown])
     assert (before / "manifest.json").is_file()  # the earlier set is left as it was
+
+
+@pytest.mark.slow
+def test_runs_of_other_training_settings_are_kept_beside_the_cached_ones(bench, monkeypatch, tmp_path):
+    """Switching training settings in one --out (--quick then --medium then --quick) trains
+    the new settings' networks beside the cached ones and, on the way back, takes the
+    cached ones up unchanged instead of training them again."""
+    import optisim.train.loop as loop
+    from optisim.design.run import BenchSettings, run_benchmark
+    from optisim.factory.executors import LocalExecutor
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    first = sorted(work.glob("run_seed*"))
+    stamps = [(p / "checkpoint.safetensors").stat().st_mtime_ns for p in first]
+    calls = []
+    real = loop.train_model
+    monkeypatch.setattr(loop, "train_model", lambda *a, **k: calls.append(bool(k.get("resume"))) or real(*a, **k))
+    tiny = BenchSettings.tiny()
+    longer = dataclasses.replace(tiny, train_config_sets=("epochs=2", "bn_batches=1"))
+    with LocalExecutor(1) as pool:
+        (other,) = run_benchmark(longer, ["w"], [0.5], out, pool, progress=False)
+        assert calls == [False, False]  # two seeds trained afresh
+        assert sorted(work.glob("run_seed*")) == sorted([*first, *(work / r for r in other["learned"]["runs"])])
+        (back,) = run_benchmark(tiny, ["w"], [0.5], out, pool, progress=False)
+    assert calls == [False, False, True, True]  # the first settings' runs taken up
+    assert [work / r for r in back["learned"]["runs"]] == first
+    assert [(p / "checkpoint.safetensors").stat().st_mtime_ns for p in first] == stamps
 
 
 def vee_folder(bench) -> str:
@@ -226,7 +256,7 @@ def test_a_rerun_with_another_scene_reuses_the_trained_networks(bench, monkeypat
     import dataclasses
 
     import optisim.train.loop as loop
-    from optisim.design.run import BenchScene, BenchSettings, run_benchmark
+    from optisim.design.run import BenchScene, BenchSettings, run_benchmark, run_folder
     from optisim.factory.executors import LocalExecutor
 
     from optisim.train.config import load_train_config
@@ -236,9 +266,10 @@ def test_a_rerun_with_another_scene_reuses_the_trained_networks(bench, monkeypat
     work = out / "configs" / "w_zf0.50"
     config = load_train_config("quick", [*BenchSettings.tiny().train_config_sets, "seed=0"])
     train = dataset(work, "train")
-    assert loop.can_resume(work / "run", config, train)
-    assert not loop.can_resume(work / "run", dataclasses.replace(config, epochs=2), train)
-    assert not loop.can_resume(work / "run", config, dataset(work, "benchmark"))  # another dataset
+    run = work / run_folder(config, train)
+    assert loop.can_resume(run, config, train)
+    assert not loop.can_resume(run, dataclasses.replace(config, epochs=2), train)
+    assert not loop.can_resume(run, config, dataset(work, "benchmark"))  # another dataset
     checkpoints = sorted((out / "configs" / "w_zf0.50").glob("run*/checkpoint.safetensors"))
     assert len(checkpoints) == 2
     before = [p.stat().st_mtime_ns for p in checkpoints]
@@ -334,6 +365,25 @@ def test_a_benchmark_beyond_the_training_limit_is_refused_before_any_work(cli, t
     limit = LIMITS["bench_training"].default
     assert 18 * BenchSettings.quick().training_passes() <= limit
     assert 7 * dataclasses.replace(BenchSettings.medium(), seeds=3).training_passes() <= limit
+
+
+@pytest.mark.slow
+def test_the_training_limit_counts_only_what_a_run_computes(bench, cli, monkeypatch, tmp_path):
+    """A rerun over cached configurations trains nothing, so the limit does not refuse it;
+    one configuration more is counted alone."""
+    import optisim.cli._checks as checks
+    from optisim.design.run import BenchSettings
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    one = BenchSettings.tiny().training_passes()
+    monkeypatch.setitem(checks.LIMITS, "bench_training", dataclasses.replace(checks.LIMITS["bench_training"],
+                                                                          default=one - 1))
+    rerun = cli("bench", "apertures", "--tiny", "--apertures", "w", "--focus", "0.5,0.75", "--out", out)
+    assert rerun.code == 0 and "computed 0 of 2 configurations" in rerun.out
+    more = cli("bench", "apertures", "--tiny", "--apertures", "w,open", "--focus", "0.5,0.75", "--out", out)
+    assert_one_line_error(more, "2 configuration(s) x 2 seed(s)", f"{2 * one} training sample passes", "--allow-large")
+    assert not list((out / "configs").glob("open_*"))
 
 
 def test_a_partial_seed_run_is_removed_and_nothing_else(tmp_path):

@@ -213,8 +213,15 @@ def test_the_thread_count_reaches_the_optimisation(cli, tmp_path, monkeypatch):
     # two designs side by side at every core each oversubscribe the cores (20x slower)
     import torch
 
+    import optisim.cli._checks as checks
+
+    cores = checks.usable_cores()
+    refused = cli("design", "aperture", "--out", tmp_path / "d", "--threads", str(cores + 1), "--no-bench")
+    assert_one_line_error(refused, "--threads", f"more than this machine's {cores} cores")
+    assert not (tmp_path / "d").exists()
     calls = []
     monkeypatch.setattr(torch, "set_num_threads", calls.append)
+    monkeypatch.setattr(checks, "usable_cores", lambda: 4)
     result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--steps", "0", "--threads", "3", "--no-bench")
     assert result.code == 0, result.err
     assert calls == [3]
