@@ -39,6 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--address", default=None, help="Ray cluster address")
     a.add_argument("--camera", type=Path, default=None,
                    help="camera TOML (e.g. from optisim calibrate psf); --focus still sets the focus distances")
+    a.add_argument("--learned-sensor", choices=["small", "crop"], default="small",
+                   help="the learned part's 320 x 180 pixels: small (the camera's field of view at 4x its pitch, the "
+                        "default) or crop (its centre at its own pitch, the PSF as the real sensor samples it; 2.5x "
+                        "the rendering; masks rank differently, README)")
     a.add_argument("--export-winner", type=Path, default=None, metavar="FILE.stl",
                    help="export the best-ranked aperture as an STL for printing")
     checks.add_allow_large(a)
@@ -67,7 +71,7 @@ def run_apertures(args: argparse.Namespace) -> int:
 
     from ..apertures import export_stl, load_aperture
     from ..design.report import best_sentence, best_rows, summary_rows, write_report
-    from ..design.run import run_benchmark, uncached
+    from ..design.run import LEARNED_SENSORS, run_benchmark, uncached
     from ..errors import OptisimError
     from ..factory.executors import make_executor
     from ..io import check_resumable_folder, mark_output_folder
@@ -94,6 +98,7 @@ def run_apertures(args: argparse.Namespace) -> int:
 
         settings = dataclasses.replace(settings, camera=from_dict(CameraConfig, load_toml(args.camera),
                                                                   f"{args.camera}: "))
+    settings = dataclasses.replace(settings, learned_sensor=args.learned_sensor)
     check_cost(settings, uncached(settings, apertures, focuses, args.out), args.allow_large)
     mark_output_folder(args.out)
     with make_executor(args.executor, args.workers, args.address) as executor:
@@ -103,7 +108,8 @@ def run_apertures(args: argparse.Namespace) -> int:
     notes = [f"{len(apertures)} apertures x {len(focuses)} focus distances, {mode} settings, "
              f"{settings.seeds} training seed(s) per configuration; {computed} configuration(s) computed, "
              f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the full sensor's 4.86 um "
-             "pitch; learned error on the small camera (320 x 180): the mean over seeds and benchmark samples of "
+             f"pitch; learned error on {LEARNED_SENSORS[settings.learned_sensor]}: the mean over seeds and "
+             "benchmark samples of "
              "each sample's L1, with a 95 % interval over both (the seeds' effects pooled over the "
              "configurations). The ranking is the box benchmark's; each further scene has its own L1, interval "
              "and rank."]

@@ -95,7 +95,13 @@ class BenchSettings:
     cause is part of every interval."""
     camera: CameraConfig = dataclasses.field(default_factory=lambda: CameraConfig.preset("full"))
     """Camera of the PSFs, its focus set per configuration (``--camera``, e.g. a calibrated one);
-    its lens goes to the learned part's recipes too, which keep their small sensor."""
+    its lens goes to the learned part's recipes too, which keep their 320 x 180 sensor."""
+    learned_sensor: str = "small"
+    """The learned part's 320 x 180 pixels: ``small``, the camera's field of view at 4x its
+    pitch (the full sensor binned: a PSF's cells merge, 0.9 px for a 13 x 13 grid at 2.5 m),
+    or ``crop``, its centre at the camera's own pitch (the PSF as the real sensor samples
+    it, a quarter of the field of view; rendering takes 2.5x as long). Masks rank
+    differently on the two (README, "At the sensor's own pitch")."""
 
     def training_passes(self) -> int:
         """Training samples one configuration's networks see (seeds x samples x epochs): what
@@ -263,6 +269,24 @@ def errors_summary(errors: np.ndarray, metrics: dict) -> dict:
             "baseline_l1_m": metrics["baseline_l1_m"]}
 
 
+#: The learned part's sensors (``BenchSettings.learned_sensor``), in the report's words.
+LEARNED_SENSORS = {"small": "the small camera (320 x 180, the field of view at 4x the pitch)",
+                   "crop": "the centre 320 x 180 pixels of the camera at its own pitch"}
+
+
+def learned_overrides(settings: BenchSettings, aperture_source: str, focus: float) -> list[str]:
+    """What every recipe of the learned part takes from the configuration: the aperture,
+    the focus, the camera's lens and, for ``crop``, its pixel pitch."""
+    if settings.learned_sensor not in LEARNED_SENSORS:
+        raise OptisimError(f"learned sensor {settings.learned_sensor!r}: one of {', '.join(LEARNED_SENSORS)}")
+    lens = settings.camera.lens
+    common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
+              f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
+    if settings.learned_sensor == "crop":
+        common.append(f"camera.sensor.pixel_pitch={settings.camera.sensor.pixel_pitch!r}")
+    return common
+
+
 def learned_error(settings: BenchSettings, aperture_source: str, focus: float, work: Path, executor=None,
                   progress: bool = False) -> dict:
     """Train on composed planar-wall data of this configuration, once per training seed;
@@ -278,9 +302,7 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     from ..train.config import load_train_config
     from ..train.evaluate import evaluate
 
-    lens = settings.camera.lens
-    common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
-              f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
+    common = learned_overrides(settings, aperture_source, focus)
     quiet = {"progress": progress, "log": (print if progress else lambda s: None)}
     with (executor or LocalExecutor(1)) as pool:
         train_recipe = load_recipe(settings.train_recipe, [*common, *settings.train_sets])

@@ -386,6 +386,49 @@ def test_the_training_limit_counts_only_what_a_run_computes(bench, cli, monkeypa
     assert not list((out / "configs").glob("open_*"))
 
 
+def test_the_learned_sensor_samples_the_psf_at_the_cameras_own_pitch_or_binned():
+    """``crop`` gives every learned recipe the camera's pitch (its own, for a calibrated
+    camera) on the same 320 x 180 pixels; ``small`` keeps the binned sensor, 4x the full
+    pitch; the two are cached apart."""
+    from optisim.config import CameraConfig, SensorConfig
+    from optisim.design.run import BenchSettings, config_key, learned_overrides
+    from optisim.errors import OptisimError
+    from optisim.factory.recipe import load_recipe
+
+    medium = BenchSettings.medium()
+    odd = dataclasses.replace(CameraConfig.preset("full"), sensor=SensorConfig(1280, 720, 9e-6))
+    for settings, pitch in ((medium, 19.44e-6), (dataclasses.replace(medium, learned_sensor="crop"), 4.86e-6),
+                            (dataclasses.replace(medium, learned_sensor="crop", camera=odd), 9e-6)):
+        common = learned_overrides(settings, "w", 0.5)
+        recipes = [(settings.train_recipe, settings.train_sets), (settings.eval_recipe, settings.eval_sets),
+                   *((scene.recipe, scene.sets) for scene in settings.scenes)]
+        for name, sets in recipes:
+            sensor = load_recipe(name, [*common, *sets]).camera.sensor
+            assert (sensor.width, sensor.height) == (320, 180)
+            assert sensor.pixel_pitch == pytest.approx(pitch, rel=1e-12)
+    crop = dataclasses.replace(medium, learned_sensor="crop")
+    w = load_aperture("w")
+    assert config_key(medium, w, 0.5) != config_key(crop, w, 0.5)
+    with pytest.raises(OptisimError, match="small, crop"):
+        learned_overrides(dataclasses.replace(medium, learned_sensor="full"), "w", 0.5)
+
+
+@pytest.mark.slow
+def test_a_crop_benchmark_renders_and_trains_at_the_cameras_pitch(cli, tmp_path):
+    out = tmp_path / "crop"
+    result = cli("bench", "apertures", "--tiny", "--apertures", "w", "--focus", "0.5", "--seeds", "1",
+                 "--learned-sensor", "crop", "--out", out)
+    assert result.code == 0, result.err
+    (r,) = json.loads((out / "results.json").read_text())
+    work = out / "configs" / "w_zf0.50"
+    for folder in r["learned"]["datasets"].values():
+        camera = json.loads((work / folder / "manifest.json").read_text())["camera"]
+        assert camera["sensor"] == {"width": 320, "height": 180, "pixel_pitch": 4.86e-06}
+    assert "at its own pitch" in (out / "report.md").read_text()
+    assert_one_line_error(cli("bench", "apertures", "--tiny", "--learned-sensor", "full", "--out", tmp_path / "x"),
+                          "--learned-sensor")
+
+
 def test_a_partial_seed_run_is_removed_and_nothing_else(tmp_path):
     """An interrupted benchmark's training run (its run record, or an empty folder) is
     removed before the seed trains again; a folder of anything else is refused intact."""
