@@ -52,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "step costs about their number times as much as one's")
     a.add_argument("--min-open", type=float, default=None,
                    help="least open share of the 9 mm disc, the light throughput the mask keeps (default 0.15)")
+    a.add_argument("--sensor", choices=["small", "crop"], default="small",
+                   help="pixels the design and its benchmark image on: small (the field of view at 4x the full "
+                        "pitch, the default) or crop (320 x 180 at the full sensor's own pitch; bench apertures "
+                        "--learned-sensor)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -99,7 +103,8 @@ def settings_from(args: argparse.Namespace):
     if args.focus <= 0.016:
         raise OptisimError(f"--focus {args.focus}: must exceed the 16 mm focal length")
     lo, hi = parse_range(args.depths, args.focus)
-    common = {"focus": args.focus, "depth_min": lo, "depth_max": hi, "init": args.init, "seed": args.seed}
+    common = {"focus": args.focus, "depth_min": lo, "depth_max": hi, "init": args.init, "seed": args.seed,
+              "sensor": args.sensor}
     if args.tiny:
         settings = DesignSettings(**common, depth_count=2, phases=1, sharp_spp=2, steps=6, warmup_steps=2, batch=2,
                                   crop=(48, 80), network=(4, 8), snapshots=3, polish_steps=2,
@@ -144,12 +149,14 @@ def settings_from(args: argparse.Namespace):
 
 
 def benchmark_settings(args: argparse.Namespace):
-    """Settings of the benchmark beside the six masks: --bench's (--tiny's), with --seeds."""
+    """Settings of the benchmark beside the six masks: --bench's (--tiny's), with --seeds, on
+    the design's --sensor."""
     import dataclasses
 
     from ..design.run import BenchSettings
 
     bench = BenchSettings.tiny() if args.tiny else getattr(BenchSettings, args.bench)()
+    bench = dataclasses.replace(bench, learned_sensor=args.sensor)
     return bench if args.seeds is None else dataclasses.replace(bench, seeds=args.seeds)
 
 

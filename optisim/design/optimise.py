@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
+from ..errors import OptisimError
 from .grid import (allowed_cells, asymmetry, diff_penalties, disc_cells, grid_svg, initial_grid, project_printable,
                    to_logits)
 
@@ -70,6 +71,10 @@ class DesignSettings:
     the W with its middle thinned, which ties with it (README)."""
     seed: int = 0
     """Seeds the initial logits, the layouts and the network."""
+    sensor: str = "small"
+    """The pixels the walls are imaged on, as the benchmark's ``learned_sensor``: ``small``
+    (the field of view at 4x the full pitch) or ``crop`` (the full sensor's own pitch, where
+    the W and Levin's mask read 7-9 cm lower than a 13 x 13 design of ``small``, README)."""
     depth_count: int = 6
     """Wall depths of the event frames the layouts are composed from (even in 1/Z)."""
     phases: int = 2
@@ -149,10 +154,14 @@ class DesignResult:
 def wall_recipe(settings: DesignSettings, aperture: str = "open"):
     """The factory's planar-wall recipe at the design's focus and bank depths, with the
     few large shapes the design's figures were measured with."""
+    from ..config import SENSOR_PRESETS
     from ..factory.recipe import load_recipe
-    from .run import FEW_LARGE_SHAPES
+    from .run import FEW_LARGE_SHAPES, LEARNED_SENSORS
 
-    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, f'aperture="{aperture}"',
+    if settings.sensor not in LEARNED_SENSORS:
+        raise OptisimError(f"sensor {settings.sensor!r}: one of {', '.join(LEARNED_SENSORS)}")
+    pitch = [f"camera.sensor.pixel_pitch={SENSOR_PRESETS['full'].pixel_pitch!r}"] if settings.sensor == "crop" else []
+    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, *pitch, f'aperture="{aperture}"',
                                        f"camera.lens.focus_distance={settings.focus}",
                                        f"bank.depth_min={settings.depth_min}", f"bank.depth_max={settings.depth_max}",
                                        f"bank.depth_count={settings.depth_count}", f"bank.phases={settings.phases}",

@@ -321,3 +321,22 @@ def test_the_designed_mask_is_benchmarked_with_the_settings_asked_for():
     assert parsed() == BenchSettings.quick()
     assert parsed("--bench", "medium", "--seeds", "3") == dataclasses.replace(BenchSettings.medium(), seeds=3)
     assert parsed("--tiny", "--bench", "medium") == BenchSettings.tiny()
+    assert parsed("--bench", "medium", "--sensor", "crop") == dataclasses.replace(BenchSettings.medium(),
+                                                                                 learned_sensor="crop")
+
+
+def test_the_design_images_its_walls_on_the_sensor_its_benchmark_reads():
+    """--sensor crop renders the design's walls at the full sensor's own pitch on the same
+    pixels, as the benchmark's crop does; small keeps the binned pitch."""
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+    from optisim.config import SENSOR_PRESETS
+    from optisim.errors import OptisimError
+
+    for sensor, preset in (("small", "small"), ("crop", "full")):
+        settings = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--sensor", sensor]))
+        camera = optimise.wall_recipe(settings).camera.sensor
+        assert settings.sensor == sensor and (camera.width, camera.height) == (320, 180)
+        assert camera.pixel_pitch == SENSOR_PRESETS[preset].pixel_pitch
+    with pytest.raises(OptisimError, match="small, crop"):
+        optimise.wall_recipe(optimise.DesignSettings(sensor="full"))
