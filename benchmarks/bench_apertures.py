@@ -10,7 +10,7 @@ built in a fresh cache, as on a first run. ``--keep DIR`` keeps the benchmark fo
 report, and a cache that ``design aperture --bench-out DIR`` reuses); by default it is removed.
 
     .venv/bin/python benchmarks/bench_apertures.py [--settings quick|medium] [--apertures w,zhou1]
-        [--focus 0.5] [--seeds 2] [--keep DIR]
+        [--focus 0.5] [--seeds 2] [--learned-sensor small|crop] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ def main() -> None:
     parser.add_argument("--focus", default=None, help="focus distances (default 0.25,0.5,0.75; 0.5 with medium)")
     parser.add_argument("--seeds", default=None, help="training seeds (the settings' default when omitted)")
     parser.add_argument("--workers", default=str(os.cpu_count() or 1))
+    parser.add_argument("--learned-sensor", choices=("small", "crop"), default="small")
     parser.add_argument("--keep", type=Path, default=None, help="benchmark folder to keep (must not exist yet)")
     args = parser.parse_args()
     if args.keep is not None and args.keep.exists():
@@ -45,6 +46,8 @@ def main() -> None:
                "--apertures", args.apertures, "--focus", focus, "--out", str(out), "--workers", args.workers]
         if args.seeds:
             cmd += ["--seeds", args.seeds]
+        if args.learned_sensor != "small":
+            cmd += ["--learned-sensor", args.learned_sensor]
         print(" ".join(cmd[2:]))
         start = time.perf_counter()
         env = {**os.environ, "TQDM_DISABLE": "1", "OPTISIM_CACHE": str(Path(tmp) / "cache")}
