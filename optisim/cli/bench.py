@@ -107,12 +107,11 @@ def run_apertures(args: argparse.Namespace) -> int:
     mode = next((m for m in ("tiny", "quick", "medium") if getattr(args, m)), "full")
     notes = [f"{len(apertures)} apertures x {len(focuses)} focus distances, {mode} settings, "
              f"{settings.seeds} training seed(s) per configuration; {computed} configuration(s) computed, "
-             f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the full sensor's 4.86 um "
-             f"pitch; learned error on {LEARNED_SENSORS[settings.learned_sensor]}: the mean over seeds and "
-             "benchmark samples of "
-             "each sample's L1, with a 95 % interval over both (the seeds' effects pooled over the "
-             "configurations). The ranking is the box benchmark's; each further scene has its own L1, interval "
-             "and rank."]
+             f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the camera's "
+             f"{settings.camera.sensor.pixel_pitch * 1e6:.3g} um pitch; learned error on "
+             f"{LEARNED_SENSORS[settings.learned_sensor]}: the mean over seeds and benchmark samples of each "
+             "sample's L1, with a 95 % interval over both (the seeds' effects pooled over the configurations). "
+             "The ranking is the box benchmark's; each further scene has its own L1, interval and rank."]
     paths = write_report(results, args.out, notes=notes)
     rows = summary_rows(results)
     best = best_rows(rows)[0]

@@ -508,3 +508,15 @@ def test_the_medium_settings_are_the_quick_ones_scaled_up_on_the_whole_rendered_
 def test_bench_size_flags_exclude_each_other(cli):
     result = cli("bench", "apertures", "--quick", "--medium", "--out", "x")
     assert result.code == 2 and "not allowed with argument" in result.err
+
+
+def test_the_report_names_the_pitch_of_the_camera_it_was_given(cli, tmp_path):
+    # a calibrated camera of another sensor: the criteria are computed at its pitch, and the report says so
+    camera = tmp_path / "cam.toml"
+    camera.write_text('preset = "full"\n[sensor]\npixel_pitch = 9e-6\n')
+    out = tmp_path / "r"
+    result = cli("bench", "apertures", "--tiny", "--no-learned", "--apertures", "w", "--focus", "0.5",
+                 "--camera", camera, "--out", out)
+    assert result.code == 0, result.err
+    report = (out / "report.md").read_text()
+    assert "at the camera's 9 um pitch" in report and "4.86 um" not in report
