@@ -41,8 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="camera TOML (e.g. from optisim calibrate psf); --focus still sets the focus distances")
     a.add_argument("--learned-sensor", choices=["small", "crop"], default="small",
                    help="the learned part's 320 x 180 pixels: small (the camera's field of view at 4x its pitch, the "
-                        "default) or crop (its centre at its own pitch, the PSF as the real sensor samples it; 2.5x "
-                        "the rendering; masks rank differently, README)")
+                        "default) or crop (its centre at its own pitch, the PSF as the real sensor samples it; a "
+                        "configuration takes 5-9x as long; masks rank differently, README)")
     a.add_argument("--export-winner", type=Path, default=None, metavar="FILE.stl",
                    help="export the best-ranked aperture as an STL for printing")
     checks.add_allow_large(a)

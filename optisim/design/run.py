@@ -100,7 +100,7 @@ class BenchSettings:
     """The learned part's 320 x 180 pixels: ``small``, the camera's field of view at 4x its
     pitch (the full sensor binned: a PSF's cells merge, 0.9 px for a 13 x 13 grid at 2.5 m),
     or ``crop``, its centre at the camera's own pitch (the PSF as the real sensor samples
-    it, a quarter of the field of view; rendering takes 2.5x as long). Masks rank
+    it, a quarter of the field of view; a medium configuration took 5-9x as long). Masks rank
     differently on the two (README, "At the sensor's own pitch")."""
 
     def training_passes(self) -> int:
