@@ -43,7 +43,6 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from ..errors import OptisimError
 from .grid import (allowed_cells, asymmetry, diff_penalties, disc_cells, grid_svg, initial_grid, project_printable,
                    to_logits)
 
@@ -156,11 +155,9 @@ def wall_recipe(settings: DesignSettings, aperture: str = "open"):
     few large shapes the design's figures were measured with."""
     from ..config import SENSOR_PRESETS
     from ..factory.recipe import load_recipe
-    from .run import FEW_LARGE_SHAPES, LEARNED_SENSORS
+    from .run import FEW_LARGE_SHAPES, sensor_overrides
 
-    if settings.sensor not in LEARNED_SENSORS:
-        raise OptisimError(f"sensor {settings.sensor!r}: one of {', '.join(LEARNED_SENSORS)}")
-    pitch = [f"camera.sensor.pixel_pitch={SENSOR_PRESETS['full'].pixel_pitch!r}"] if settings.sensor == "crop" else []
+    pitch = sensor_overrides(settings.sensor, SENSOR_PRESETS["full"].pixel_pitch)
     return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, *pitch, f'aperture="{aperture}"',
                                        f"camera.lens.focus_distance={settings.focus}",
                                        f"bank.depth_min={settings.depth_min}", f"bank.depth_max={settings.depth_max}",

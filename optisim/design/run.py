@@ -277,14 +277,19 @@ LEARNED_SENSORS = {"small": "the small camera (320 x 180, the field of view at 4
 def learned_overrides(settings: BenchSettings, aperture_source: str, focus: float) -> list[str]:
     """What every recipe of the learned part takes from the configuration: the aperture,
     the focus, the camera's lens and, for ``crop``, its pixel pitch."""
-    if settings.learned_sensor not in LEARNED_SENSORS:
-        raise OptisimError(f"learned sensor {settings.learned_sensor!r}: one of {', '.join(LEARNED_SENSORS)}")
     lens = settings.camera.lens
     common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
               f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
-    if settings.learned_sensor == "crop":
-        common.append(f"camera.sensor.pixel_pitch={settings.camera.sensor.pixel_pitch!r}")
-    return common
+    return [*common, *sensor_overrides(settings.learned_sensor, settings.camera.sensor.pixel_pitch)]
+
+
+def sensor_overrides(sensor: str, pitch: float) -> list[str]:
+    """A recipe's overrides for a learned sensor: none for ``small`` (the recipes' own), the
+    camera's ``pitch`` for ``crop``; the one check of the name, for the benchmark and the
+    design alike."""
+    if sensor not in LEARNED_SENSORS:
+        raise OptisimError(f"learned sensor {sensor!r}: one of {', '.join(LEARNED_SENSORS)}")
+    return [f"camera.sensor.pixel_pitch={pitch!r}"] if sensor == "crop" else []
 
 
 def learned_error(settings: BenchSettings, aperture_source: str, focus: float, work: Path, executor=None,
@@ -361,14 +366,14 @@ def _sample_errors(metrics: dict) -> list[float]:
     return [np.nan if e is None else e for e in metrics["by_sample_l1_m"]]
 
 
-def cached_result(settings: BenchSettings, aperture, focus: float, out_dir: str | Path) -> dict | None:
-    """The result an earlier run of these settings left for this configuration in
-    ``out_dir``, or None where there is none (or it is of other settings)."""
-    cached = Path(out_dir) / "configs" / config_name(aperture, focus) / "result.json"
+def cached_result(work: Path, key: str) -> dict | None:
+    """The result an earlier run left in the configuration folder ``work`` under ``key``,
+    or None where there is none (or it is of other settings)."""
+    cached = work / "result.json"
     if not cached.is_file():
         return None
     result = read_json(cached)
-    return result if result.get("key") == config_key(settings, aperture, focus) else None
+    return result if result.get("key") == key else None
 
 
 def uncached(settings: BenchSettings, apertures: list[str], focuses: list[float], out_dir: str | Path) -> int:
@@ -376,7 +381,9 @@ def uncached(settings: BenchSettings, apertures: list[str], focuses: list[float]
     computes, and trains networks for (the benchmark's limit counts these)."""
     from ..apertures import load_aperture
 
-    return sum(cached_result(settings, load_aperture(a), f, out_dir) is None for a in apertures for f in focuses)
+    configs = [(load_aperture(a), f) for a in apertures for f in focuses]
+    return sum(cached_result(Path(out_dir) / "configs" / config_name(aperture, f), config_key(settings, aperture, f))
+               is None for aperture, f in configs)
 
 
 def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_dir: str, executor=None,
@@ -392,7 +399,7 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     aperture = load_aperture(aperture_source)
     work = Path(out_dir) / "configs" / config_name(aperture, focus)
     key = config_key(settings, aperture, focus)
-    result = cached_result(settings, aperture, focus, out_dir)
+    result = cached_result(work, key)
     if result is not None:
         return {**with_sweeps(result, settings), "cached": True, "_dir": str(work)}
     work.mkdir(parents=True, exist_ok=True)
