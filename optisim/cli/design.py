@@ -183,7 +183,6 @@ def run_design(args: argparse.Namespace) -> int:
 
         # the six masks cached there are not trained again; the designed one always is
         check_cost(bench, uncached(bench, list(BUILTIN_APERTURES), [settings.focus], bench_out) + 1, args.allow_large)
-    mark_output_folder(out)
     # every core by default: the walls' FFTs take 1.45x less on 2 than on 1; the thread
     # count fixes the order of the sums, so a design repeats on one machine at one count
     torch.set_num_threads(args.threads)
@@ -209,6 +208,9 @@ def run_design(args: argparse.Namespace) -> int:
                 bar.set_postfix(shown)
 
         result, starts = optimise_starts(settings, sharp, depths, recipe, on_step)
+    # marked only now: a design stopped before its files leaves no folder behind, and one
+    # the user filled meanwhile is refused rather than written into
+    mark_output_folder(check_resumable_folder(out))
     if len(starts) > 1:
         print("held-out L1 of each start: " + ", ".join(f"seed {r.seed} {100 * r.held_out_l1_m:.1f} cm"
                                                         for r in starts) + f"; kept seed {result.seed}")

@@ -227,6 +227,18 @@ def test_the_thread_count_reaches_the_optimisation(cli, tmp_path, monkeypatch):
     assert calls == [3]
 
 
+def test_a_design_stopped_before_its_files_leaves_no_folder(cli, tmp_path, monkeypatch):
+    # the optimisation is most of a design's time: a Ctrl-C there must not leave a marked,
+    # empty folder that reads as a result (or as a cache to resume)
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(optimise, "optimise_starts", stopped)
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--no-bench")
+    assert result.code == 130 and "partial output removed" in result.err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
