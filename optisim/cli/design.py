@@ -55,7 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--sensor", choices=["small", "crop"], default="small",
                    help="pixels the design and its benchmark image on: small (the field of view at 4x the full "
                         "pitch, the default) or crop (320 x 180 at the full sensor's own pitch; bench apertures "
-                        "--learned-sensor)")
+                        "--learned-sensor; at the CPU defaults its design reads behind the W, and takes about 50 min on 2 cores: "
+                        "meant with --gpu, README)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
@@ -164,7 +165,8 @@ def run_design(args: argparse.Namespace) -> int:
     import torch
 
     from ..apertures import BUILTIN_APERTURES
-    from ..design.optimise import optimise_starts, sharp_walls, wall_recipe, work_units, write_design
+    from ..design.optimise import (check_recipe_window, optimise_starts, sharp_walls, wall_recipe, work_units,
+                                   write_design)
     from ..design.symmetry import crosses_focus
     from ..errors import OptisimError
     from ..io import check_resumable_folder, mark_output_folder
@@ -187,6 +189,7 @@ def run_design(args: argparse.Namespace) -> int:
     # count fixes the order of the sums, so a design repeats on one machine at one count
     torch.set_num_threads(args.threads)
     recipe = wall_recipe(settings)
+    check_recipe_window(settings, recipe)
     renders = settings.depth_count * settings.phases
     print(f"design: {settings.grid} x {settings.grid} grid from {settings.init}, Z_f = {settings.focus:g} m, "
           f"depths {settings.depth_min:g}-{settings.depth_max:g} m: {renders} sharp wall windows to render, "

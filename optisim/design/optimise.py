@@ -73,7 +73,9 @@ class DesignSettings:
     sensor: str = "small"
     """The pixels the walls are imaged on, as the benchmark's ``learned_sensor``: ``small``
     (the field of view at 4x the full pitch) or ``crop`` (the full sensor's own pitch, where
-    the W and Levin's mask read 7-9 cm lower than a 13 x 13 design of ``small``, README)."""
+    the W and Levin's mask read 7-9 cm lower than a 13 x 13 design of ``small``; a design
+    there at the CPU defaults reads 8-10 cm behind them, its network under-trained: a task
+    for the GPU settings, README)."""
     depth_count: int = 6
     """Wall depths of the event frames the layouts are composed from (even in 1/Z)."""
     phases: int = 2
@@ -127,9 +129,12 @@ class DesignSettings:
 
     @classmethod
     def gpu(cls, **kw) -> DesignSettings:
-        """Settings for a GPU: a denser bank, more windows, longer and larger."""
+        """Settings for a GPU: a denser bank, more windows, longer and larger. On the crop
+        the PSF is 4x wider in pixels, so the window is smaller: with its margin of half a
+        PSF it must fit the 180 x 320 frames."""
+        window = (112, 256) if kw.get("sensor", cls.sensor) == "crop" else (144, 288)
         return cls(**{"depth_count": 16, "phases": 8, "sharp_spp": 32, "steps": 6000, "warmup_steps": 1000,
-                      "batch": 16, "crop": (144, 288), "network": (16, 32, 64, 128), **kw})
+                      "batch": 16, "crop": window, "network": (16, 32, 64, 128), **kw})
 
 
 @dataclasses.dataclass
@@ -268,9 +273,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     emulator = recipe.events
     frames = [torch.from_numpy(p) for p in sharp]  # per phase (K, T, kH, kW)
     height, width = sharp[0].shape[-2] // k, sharp[0].shape[-1] // k
-    if settings.crop[0] + 2 * margin > height or settings.crop[1] + 2 * margin > width:
-        raise ValueError(f"crop {settings.crop} with a margin of {margin} px (half the PSF) does not fit the "
-                         f"{height} x {width} frames")
+    check_window(settings.crop, margin, height, width)
     net = DepthNet(ModelConfig(widths=settings.network, min_depth=0.3, max_depth=3.0))
     opt_net = torch.optim.Adam(net.parameters(), lr=settings.lr_network)
     opt_mask = torch.optim.Adam([logits], lr=settings.lr_mask)
@@ -368,6 +371,25 @@ def optimise_starts(settings: DesignSettings, sharp: list[np.ndarray], depths: n
     results = [optimise_mask(dataclasses.replace(settings, seed=settings.seed + i), sharp, depths, recipe, on_step)
                for i in range(settings.starts)]
     return min(results, key=lambda r: r.held_out_l1_m), results
+
+
+def check_window(crop: tuple[int, int], margin: int, height: int, width: int) -> None:
+    """Fail unless a training window of ``crop`` pixels with ``margin`` on every side fits
+    frames of ``height`` x ``width``."""
+    from ..errors import OptisimError
+
+    if crop[0] + 2 * margin > height or crop[1] + 2 * margin > width:
+        raise OptisimError(f"the design's window of {crop[0]} x {crop[1]} px with a margin of {margin} px (half "
+                           f"the largest PSF) does not fit the {height} x {width} frames; narrow --depths")
+
+
+def check_recipe_window(settings: DesignSettings, recipe) -> None:
+    """:func:`check_window` for the walls ``recipe`` renders, before any is rendered."""
+    from ..factory.observe import camera_for
+
+    camera = camera_for(recipe)
+    _, margin = psf_window(camera, recipe.bank.depths, recipe.render.supersample)
+    check_window(settings.crop, margin, camera.sensor.height, camera.sensor.width)
 
 
 def psf_window(camera, depths, supersample: int) -> tuple[int, int]:

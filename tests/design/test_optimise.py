@@ -305,10 +305,12 @@ def test_paired_differences_are_the_designed_mask_minus_each_other():
         assert d.mean == pytest.approx(np.mean(mask) - np.mean(w)) and d.low < d.mean < d.high < 0
 
 
-def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
+@pytest.mark.parametrize("sensor", ["small", "crop"])
+def test_the_gpu_settings_window_and_its_margin_fit_the_frames(sensor):
+    # on the crop the PSF is 4x wider in pixels: the small sensor's GPU window would not fit
     from optisim.factory.observe import camera_for
 
-    settings = optimise.DesignSettings.gpu()
+    settings = optimise.DesignSettings.gpu(sensor=sensor)
     recipe = optimise.wall_recipe(settings)
     camera = camera_for(recipe)
     size, margin = optimise.psf_window(camera, recipe.bank.depths, recipe.render.supersample)
@@ -316,6 +318,22 @@ def test_the_gpu_settings_window_and_its_margin_fit_the_frames():
     assert size >= recipe.render.supersample * blur and margin >= size / 2 / recipe.render.supersample
     assert settings.crop[0] + 2 * margin <= camera.sensor.height
     assert settings.crop[1] + 2 * margin <= camera.sensor.width
+    optimise.check_recipe_window(settings, recipe)
+
+
+def test_a_window_that_cannot_fit_its_margin_is_refused_before_any_render(cli, tmp_path, monkeypatch):
+    # at the full pitch the GPU window with the margin of a range out to 10 m exceeds the
+    # frames, which the optimiser used to find only after the walls were rendered
+    rendered = []
+    monkeypatch.setattr(optimise, "sharp_walls", lambda *a, **k: rendered.append(1))
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--gpu", "--sensor", "crop", "--depths", "0.5:10",
+                 "--no-bench")
+    assert_one_line_error(result, "112 x 256 px", "does not fit the 180 x 320 frames", "--depths")
+    assert rendered == [] and not (tmp_path / "d").exists()
+    settings = optimise.DesignSettings(sensor="crop")
+    with pytest.raises(Exception, match="does not fit"):
+        optimise.check_window(settings.crop, 43, 180, 320)
+    optimise.check_window(settings.crop, 42, 180, 320)  # 96 + 2 x 42 = 180: just fits
 
 
 def test_the_designed_mask_is_benchmarked_with_the_settings_asked_for():
