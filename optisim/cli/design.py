@@ -55,8 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--sensor", choices=["small", "crop"], default="small",
                    help="pixels the design and its benchmark image on: small (the field of view at 4x the full "
                         "pitch, the default) or crop (320 x 180 at the full sensor's own pitch; bench apertures "
-                        "--learned-sensor; at the CPU defaults its design reads behind the W, and takes about 50 min on 2 cores: "
-                        "meant with --gpu, README)")
+                        "--learned-sensor; at the CPU defaults its design reads behind the W, and takes about "
+                        "50 min on 2 cores: meant with --gpu, README)")
     size = a.add_mutually_exclusive_group()
     size.add_argument("--gpu", action="store_true", help="the full settings for a GPU (README)")
     size.add_argument("--tiny", action="store_true", help="the smallest settings: every stage, no accuracy (tests)")
