@@ -44,8 +44,8 @@ import hashlib
 import math
 
 import numpy as np
+from scipy import fft as sp_fft
 from scipy import ndimage
-from scipy.signal import fftconvolve
 
 from ..config import CameraConfig, SensorConfig
 from ..errors import ConfigError
@@ -180,12 +180,24 @@ def composite_layers(sharp: np.ndarray, layers: np.ndarray, psf_of, gap: int = 0
         box = (slice(max(rows[0] - r, 0), min(rows[-1] + r + 1, height)),
                slice(max(cols[0] - r, 0), min(cols[-1] + r + 1, width)))
         c = cover[box].astype(np.float64)
-        alpha = np.clip(fftconvolve(c, psf, mode="same"), 0.0, 1.0)
-        out[box] *= 1.0 - alpha
-        recent.append((int(k), box, np.clip(fftconvolve(sharp[box] * c, psf, mode="same"), 0.0, None)))
+        blurred_cover, blurred_light = blurred(np.stack([c, sharp[box] * c]), psf)
+        out[box] *= 1.0 - np.clip(blurred_cover, 0.0, 1.0)
+        recent.append((int(k), box, np.clip(blurred_light, 0.0, None)))
     for _, box, light in recent:
         out[box] += light
     return out
+
+
+def blurred(images: np.ndarray, psf: np.ndarray) -> np.ndarray:
+    """Each of ``images`` (N, H, W) convolved with ``psf`` (odd square), the centred H x W
+    part (``fftconvolve(..., mode="same")``), the PSF transformed once for all of them: a
+    layer's cover and light share it, a third less work than two convolutions."""
+    h, w = images.shape[-2:]
+    s = psf.shape[0]
+    shape = (sp_fft.next_fast_len(h + s - 1, real=True), sp_fft.next_fast_len(w + s - 1, real=True))
+    full = sp_fft.irfft2(sp_fft.rfft2(images, shape) * sp_fft.rfft2(psf, shape), shape)
+    r = s // 2
+    return full[..., r:r + h, r:r + w]
 
 
 def widened(camera: CameraConfig, margin: int, supersample: int = 1) -> CameraConfig:

@@ -19,8 +19,8 @@ from optisim.config import CameraConfig, SensorConfig
 from optisim.errors import ConfigError
 from optisim.motion import Rig
 from optisim.render.frame import RenderConfig, scene_renderer
-from optisim.render.layered import (blur_px, composite_layers, grain, layer_depth, layer_indices, layer_width, margin_px,
-                                    open_fraction)
+from optisim.render.layered import (blur_px, blurred, composite_layers, grain, layer_depth, layer_indices, layer_width,
+                                    margin_px, open_fraction)
 from optisim.render.projector import ProjectorConfig
 from optisim.render.psf import PSFSpec, analytic_psf
 from optisim.render.scene import scene_from_dict
@@ -226,6 +226,26 @@ def test_composition_occludes_back_to_front():
     seamless = composite_layers(sharp * np.array([[1, 1, 1, 1, 2, 2, 2, 2, 0]]), layers, lambda k: box, gap=1)
     assert seamless[0, 3] == pytest.approx(2 / 3 + 2 / 3)
     assert seamless[0, 4] == pytest.approx(1 / 3 + 4 / 3)
+
+
+@pytest.mark.parametrize("shape", [(40, 70), (7, 90), (5, 6)])
+def test_a_layer_is_blurred_as_a_direct_convolution_would(shape):
+    """The cover and light of a layer, sharing the PSF's transform, are each the zero-padded
+    convolution summed pixel by pixel (scipy.ndimage), for a box larger than the PSF, one
+    thinner, and one smaller every way; a light's sum is kept where nothing leaves the box."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    psf = rng.random((11, 11))
+    psf /= psf.sum()
+    images = rng.random((2, *shape))
+    out = blurred(images, psf)
+    assert out.shape == images.shape
+    for image, result in zip(images, out):
+        assert np.allclose(result, ndimage.convolve(image, psf, mode="constant"), atol=1e-12)
+    inner = np.zeros((30, 30))
+    inner[10:20, 10:20] = rng.random((10, 10))
+    assert blurred(inner[None], psf).sum() == pytest.approx(inner.sum(), rel=1e-12)
 
 
 def test_a_surface_across_layers_has_no_seam():
