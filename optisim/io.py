@@ -1,7 +1,7 @@
 """File output that never leaves a half-written file, and the formats shared by stages.
 
-Every writer goes through :func:`atomic_path` (one file) or :func:`atomic_dir` (a folder
-of outputs): the data is written under a hidden temporary name beside the target and
+Every writer goes through :func:`atomic_path` (one file), :func:`atomic_dir` (a folder
+of outputs) or :func:`staged` (the files of one result in a folder that holds more): the data is written under a hidden temporary name beside the target and
 renamed into place only when complete, so a crash or a bad input leaves nothing a
 reader could mistake for a result. A folder optisim writes carries :data:`MARKER`; only
 such a folder is ever replaced, so a folder of the user's own is never deleted. Verbs
@@ -18,7 +18,7 @@ import os
 import shutil
 import signal
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -182,24 +182,71 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
         yield tmps
         if len(paths) == 1:  # one rename is atomic by itself
             os.replace(tmps[0], paths[0])
-            return
-        with _signals_held():
-            olds: dict[Path, Path] = {}
-            placed: list[Path] = []
-            try:
-                for p in paths:  # set the old files aside first: a failed swap puts them back
-                    if p.exists():
-                        olds[p] = stack.enter_context(_unlinked(_temporary_sibling(p)))
-                        os.replace(p, olds[p])
-                for tmp, p in zip(tmps, paths):
-                    os.replace(tmp, p)
-                    placed.append(p)
-            except BaseException:
-                for p in placed:
-                    p.unlink(missing_ok=True)
-                for p, old in olds.items():
-                    os.replace(old, p)
-                raise
+        else:
+            _swap_together(list(zip(tmps, paths)))
+
+
+@contextlib.contextmanager
+def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
+    """Yield a hidden folder inside ``folder`` to write the entries ``names`` into (files, or
+    folders given :data:`MARKER`); on success they replace their namesakes in ``folder`` all
+    together, and a namesake left unwritten goes too if it is ours (a file, or a folder that
+    carries the marker). On any exception ``folder`` is left as it was.
+
+    For the files of one result that must not be mixed with an earlier run's, in a folder
+    that holds other work (a design's mask, its STL and its record beside its benchmark).
+    """
+    folder = Path(folder)
+    ensure_writable_dir(folder)
+    stage = _temporary_sibling(folder / "staged")
+    stage.mkdir()
+    try:
+        yield stage
+        moves: list[tuple[Path | None, Path]] = []
+        for name in names:
+            source, target = stage / name, folder / name
+            theirs = target.is_dir() and not target.is_symlink() and not is_optisim_output(target)
+            if source.exists():
+                if theirs and any(target.iterdir()):
+                    raise OptisimError(f"{target}: folder is not empty and was not written by optisim; move it away")
+                moves.append((source, target))
+            elif target.is_symlink() or target.is_file() or (target.is_dir() and not theirs):
+                moves.append((None, target))
+        _swap_together(moves)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
+    """Rename every source onto its target (a target without a source is removed), all or
+    none: signals held, the old entries set aside first and put back if a rename fails."""
+    with _signals_held():
+        olds: dict[Path, Path] = {}
+        placed: list[Path] = []
+        try:
+            for _, target in moves:
+                if target.exists() or target.is_symlink():
+                    olds[target] = _temporary_sibling(target)
+                    os.replace(target, olds[target])
+            for source, target in moves:
+                if source is not None:
+                    os.replace(source, target)
+                    placed.append(target)
+        except BaseException:
+            for target in placed:
+                _remove(target)
+            for target, old in olds.items():
+                os.replace(old, target)
+            raise
+        for old in olds.values():
+            _remove(old)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

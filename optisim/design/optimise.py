@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -422,40 +421,47 @@ def write_mask_svg(result: DesignResult, settings: DesignSettings, svg: Path) ->
     return svg
 
 
+#: What :func:`write_design` writes into its folder, all together.
+DESIGN_FILES = ("mask.svg", "mask.stl", "loss_curve.png", "evolution.png", "starts", "design.json")
+
+
 def write_design(result: DesignResult, settings: DesignSettings, out: Path,
                  starts: list[DesignResult] = ()) -> dict[str, Path]:
     """mask.svg, mask.stl, loss_curve.png, evolution.png and design.json into ``out``; with
-    several ``starts``, each one's mask as ``starts/seed-N.svg`` too (the folder replaced
-    whole, and removed by a run of one start: an earlier run's starts are not candidates)."""
+    several ``starts``, each one's mask as ``starts/seed-N.svg`` too (a run of one start
+    removes that folder: an earlier run's starts are not candidates). They replace an
+    earlier run's all together or not at all, so a design stopped while it writes leaves
+    the folder as it was, never one run's mask beside another's STL."""
     from ..apertures import check_printability, export_stl, load_aperture
-    from ..io import atomic_dir, is_optisim_output, write_json
+    from ..io import mark_output_folder, staged, write_json
     from .symmetry import tells_front_from_back
 
-    svg = write_mask_svg(result, settings, out / "mask.svg")
-    aperture = load_aperture(svg)
-    report = check_printability(aperture, settings.nozzle_mm)
-    if not report.printable:
-        raise RuntimeError(f"the projected mask is not printable: {report.summary()}")
-    export_stl(aperture, out / "mask.stl", nozzle_mm=settings.nozzle_mm)
-    paths = {"svg": svg, "stl": out / "mask.stl", "loss": loss_curve(result, out / "loss_curve.png"),
-             "evolution": evolution_strip(result, out / "evolution.png")}
-    if len(starts) > 1:  # this run's starts only: an earlier run's in the folder are not its candidates
-        with atomic_dir(out / "starts") as folder:
+    with staged(out, DESIGN_FILES) as stage:
+        svg = write_mask_svg(result, settings, stage / "mask.svg")
+        aperture = load_aperture(svg)
+        report = check_printability(aperture, settings.nozzle_mm)
+        if not report.printable:
+            raise RuntimeError(f"the projected mask is not printable: {report.summary()}")
+        export_stl(aperture, stage / "mask.stl", nozzle_mm=settings.nozzle_mm)
+        loss_curve(result, stage / "loss_curve.png")
+        evolution_strip(result, stage / "evolution.png")
+        if len(starts) > 1:  # this run's starts only: an earlier run's in the folder are not its candidates
+            folder = mark_output_folder(stage / "starts")
             for r in starts:
                 write_mask_svg(r, settings, folder / f"seed-{r.seed}.svg")
-    elif is_optisim_output(out / "starts"):
-        shutil.rmtree(out / "starts")
-    write_json(out / "design.json", {
-        "settings": dataclasses.asdict(settings), "seed": result.seed, "held_out_l1_m": result.held_out_l1_m,
-        "starts": [{"seed": r.seed, "held_out_l1_m": r.held_out_l1_m,
-                    "open_fraction": float(r.grid.sum() / disc_cells(settings.grid)),
-                    "grid": r.grid.astype(int).tolist()} for r in starts or [result]],
-        "grid": result.grid.astype(int).tolist(),
-        "open_fraction": aperture.open_fraction, "open_area_mm2": aperture.open_area_mm2,
-        "printability": report.summary(), "tells_front_from_back": tells_front_from_back(aperture.raster(256)),
-        "seconds": round(result.seconds, 1), "final_l1_m": float(np.mean([r["l1_m"] for r in result.losses[-20:]])),
-        "losses": result.losses})
-    return paths
+        write_json(stage / "design.json", {
+            "settings": dataclasses.asdict(settings), "seed": result.seed, "held_out_l1_m": result.held_out_l1_m,
+            "starts": [{"seed": r.seed, "held_out_l1_m": r.held_out_l1_m,
+                        "open_fraction": float(r.grid.sum() / disc_cells(settings.grid)),
+                        "grid": r.grid.astype(int).tolist()} for r in starts or [result]],
+            "grid": result.grid.astype(int).tolist(),
+            "open_fraction": aperture.open_fraction, "open_area_mm2": aperture.open_area_mm2,
+            "printability": report.summary(), "tells_front_from_back": tells_front_from_back(aperture.raster(256)),
+            "seconds": round(result.seconds, 1),
+            "final_l1_m": float(np.mean([r["l1_m"] for r in result.losses[-20:]])),
+            "losses": result.losses})
+    return {"svg": out / "mask.svg", "stl": out / "mask.stl", "loss": out / "loss_curve.png",
+            "evolution": out / "evolution.png"}
 
 
 def loss_curve(result: DesignResult, path: Path) -> Path:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from optisim.errors import OptisimError
-from optisim.io import MARKER, atomic_dir, atomic_paths, check_output_folder
+from optisim.io import MARKER, atomic_dir, atomic_paths, check_output_folder, mark_output_folder, staged
 
 from refusal import assert_refused, user_folder  # noqa: F401  (fixtures)
 
@@ -141,6 +141,68 @@ def test_a_failed_swap_puts_the_old_pair_back(tmp_path, monkeypatch, old_image):
     assert depth.read_text() == "old depth"
     assert image.read_text() == "old image" if old_image else not image.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == (["frame.exr"] if old_image else []) + ["frame_depth.exr"]
+
+
+def _tree(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): p.read_text() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_staged_files_replace_the_old_ones_together_and_leave_the_rest(tmp_path):
+    out = mark_output_folder(tmp_path / "out")
+    (out / "a.txt").write_text("old a")
+    (out / "b.txt").write_text("old b")
+    mark_output_folder(out / "parts")
+    (out / "parts" / "old.txt").write_text("old part")
+    (out / "benchmark.txt").write_text("other work")  # not named: kept
+    with staged(out, ["a.txt", "b.txt", "c.txt", "parts"]) as stage:
+        (stage / "a.txt").write_text("new a")
+        (stage / "c.txt").write_text("new c")  # b.txt not written this time: the old one goes
+    assert _tree(out) == {MARKER: (out / MARKER).read_text(), "a.txt": "new a", "c.txt": "new c",
+                          "benchmark.txt": "other work"}
+    assert not (out / "parts").exists()  # ours, and not written: an earlier run's parts are not this one's
+
+
+def test_a_stage_stopped_midway_leaves_the_folder_as_it_was(tmp_path):
+    out = mark_output_folder(tmp_path / "out")
+    (out / "a.txt").write_text("old a")
+    mark_output_folder(out / "parts")
+    (out / "parts" / "p.txt").write_text("old part")
+    before = _tree(out)
+    with pytest.raises(KeyboardInterrupt), staged(out, ["a.txt", "b.txt", "parts"]) as stage:
+        (stage / "a.txt").write_text("new a")
+        (stage / "b.txt").write_text("new b")
+        raise KeyboardInterrupt
+    assert _tree(out) == before
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "a.txt", "parts"])
+
+
+def test_a_failed_staged_swap_puts_everything_back(tmp_path, monkeypatch):
+    out = mark_output_folder(tmp_path / "out")
+    (out / "a.txt").write_text("old a")
+    (out / "b.txt").write_text("old b")
+    before = _tree(out)
+    real = os.replace
+    def replace(src, dst):
+        if Path(dst) == out / "b.txt" and Path(src).is_file() and Path(src).read_text() == "new b":
+            raise PermissionError("read-only")
+        return real(src, dst)
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(PermissionError), staged(out, ["a.txt", "b.txt"]) as stage:
+        (stage / "a.txt").write_text("new a")
+        (stage / "b.txt").write_text("new b")
+    assert _tree(out) == before and sorted(p.name for p in out.iterdir()) == [MARKER, "a.txt", "b.txt"]
+
+
+def test_a_stage_never_removes_a_folder_of_the_users(tmp_path):
+    out = mark_output_folder(tmp_path / "out")
+    (out / "parts").mkdir()
+    (out / "parts" / "mine.txt").write_text("the user's")
+    with staged(out, ["a.txt", "parts"]) as stage:  # not written: the user's folder stays
+        (stage / "a.txt").write_text("new a")
+    assert (out / "parts" / "mine.txt").read_text() == "the user's"
+    with pytest.raises(OptisimError, match="not written by optisim"), staged(out, ["parts"]) as stage:
+        mark_output_folder(stage / "parts")
+    assert (out / "parts" / "mine.txt").read_text() == "the user's" and not list(out.glob(".*tmp*"))
 
 
 @pytest.mark.parametrize("args, existing", [

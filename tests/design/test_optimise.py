@@ -239,6 +239,24 @@ def test_a_design_stopped_before_its_files_leaves_no_folder(cli, tmp_path, monke
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_design_stopped_while_it_writes_leaves_the_earlier_design_whole(cli, tmp_path, monkeypatch):
+    # a mask beside another run's STL or record would be printed as what it is not
+    out = tmp_path / "d"
+    first = cli("design", "aperture", "--out", out, "--tiny", "--steps", "0", "--seed", "3", "--starts", "2",
+                "--no-bench")
+    assert first.code == 0, first.err
+    before = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert {"mask.svg", "mask.stl", "design.json", "starts/seed-4.svg"} <= set(before)
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(optimise, "evolution_strip", stopped)  # after the SVG, the STL and the loss curve
+    again = cli("design", "aperture", "--out", out, "--tiny", "--steps", "0", "--seed", "5", "--no-bench")
+    assert again.code == 130
+    assert {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
