@@ -147,7 +147,8 @@ class DesignResult:
     held_out_l1_m: float
     """Mean L1 of the network on the held-out layouts seen through the printed grid, metres."""
     losses: list[dict]
-    """Per step: ``step``, ``l1_m``, ``penalty`` and ``beta``."""
+    """Per step: ``stage``, ``step``, ``l1_m``, ``penalty``, ``beta``, ``open_fraction``, ``hard``
+    (the forward pass binary) and ``flips`` (cells of the binary mask the step changed)."""
     snapshots: list[tuple[int, np.ndarray]]
     """(step, transmission grid) for the evolution strip."""
     seconds: float
@@ -282,6 +283,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     keep = set(np.linspace(settings.warmup_steps, total - 1, settings.snapshots).round().astype(int).tolist())
     losses, snapshots = [], []
     ch, cw = settings.crop
+    previous = None  # the binary mask of the last step, for the flips each step makes
 
     def draw(rng: np.random.Generator, mask: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor]:
         """``count`` layouts in one random window, composed from the walls seen through ``mask``."""
@@ -321,8 +323,14 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         opt_net.step()
         if designing:
             opt_mask.step()
+        # cells whose binary value this step's mask update changed: once the forward pass is
+        # binary, each flip changes the PSF the network reads
+        now = (torch.sigmoid(logits.detach()) > 0.5) & (allowed > 0)
+        flips = 0 if previous is None else int((now != previous).sum())
+        previous = now
         row = {"stage": "design" if designing else "warmup", "step": step, "l1_m": float(l1.detach()),
-               "penalty": float(penalty.detach()), "beta": beta, "open_fraction": float(open_share.detach())}
+               "penalty": float(penalty.detach()), "beta": beta, "open_fraction": float(open_share.detach()),
+               "hard": bool(progress >= 1 - settings.hard_fraction), "flips": flips}
         losses.append(row)
         if step in keep:
             snapshots.append((step, soft.detach().numpy().copy()))

@@ -181,6 +181,29 @@ def test_the_progress_counts_every_unit_of_work_the_optimiser_does():
     assert [r["stage"] for r in rows[len(rows) // 2:]] == one
 
 
+def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary():
+    import dataclasses
+
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+
+    tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
+    recipe = optimise.wall_recipe(tiny)
+    sharp, depths = optimise.sharp_walls(recipe)
+
+    def rows(lr: float) -> list[dict]:
+        settings = dataclasses.replace(tiny, steps=12, lr_mask=lr, polish_steps=0, held_out_windows=1)
+        return optimise.optimise_mask(settings, sharp, depths, recipe).losses
+
+    moving, still = rows(1.0), rows(1e-6)
+    for run in (moving, still):
+        assert [r["flips"] for r in run if r["stage"] == "warmup"] == [0] * tiny.warmup_steps
+        # the last quarter of the joint steps reads the binary mask
+        assert [r["hard"] for r in run if r["stage"] == "design"] == [False] * 9 + [True] * 3
+    assert sum(r["flips"] for r in moving) > 0  # steps of a whole logit flip cells
+    assert all(r["flips"] == 0 for r in still)  # steps of 1e-6 flip none
+
+
 def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
     from optisim.cli import build_parser
     from optisim.cli.design import settings_from
