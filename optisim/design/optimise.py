@@ -119,8 +119,9 @@ class DesignSettings:
     """Random starts (seeds ``seed``, ``seed + 1``, ...) optimised one after another; the one
     with the lowest held-out L1 is kept."""
     polish_steps: int = 100
-    """Network-only steps on the printed grid before it is scored: the projection onto a
-    printable mask can change cells the network has not seen."""
+    """Network-only steps on the printed grid before it is scored, the network's learning
+    rate falling linearly to zero: the projection onto a printable mask can change cells
+    the network has not seen, and at the full rate the last steps' noise decided the score."""
     held_out_windows: int = 32
     """Windows of ``batch`` held-out layouts each that a finished mask is scored on (a
     step's L1 scatters over 8-55 cm from window to window; the same windows for every start
@@ -341,14 +342,19 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
     printed = torch.from_numpy(grid_out.astype(np.float64)).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
+    # the network's rate falls to zero over the polish: at the full rate its last steps
+    # decided the score (one mask read 22 or 59 cm from networks a last bit apart; 15.2
+    # and 15.5 with the decay)
     for i in range(settings.polish_steps):
+        for group in opt_net.param_groups:
+            group["lr"] = settings.lr_network * (1 - i / settings.polish_steps)
         batch, target = draw(rng, printed, settings.batch)
         l1 = diff.masked_l1(net(batch), target)
         opt_net.zero_grad()
         l1.backward()
         opt_net.step()
         if on_step is not None:
-            on_step({"stage": "polish", "step": i, "l1_m": float(l1.detach())})
+            on_step({"stage": "polish", "step": i, "l1_m": float(l1.detach()), "lr_network": group["lr"]})
     held_rng = np.random.default_rng(HELD_OUT_SEED)
     held_out = []
     # scored as trained, each window normalised by its own statistics: with the running

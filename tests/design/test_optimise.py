@@ -204,6 +204,23 @@ def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary(
     assert all(r["flips"] == 0 for r in still)  # steps of 1e-6 flip none
 
 
+def test_the_polish_before_the_score_lowers_the_networks_rate_to_zero():
+    # at the full rate the last steps' noise decided the held-out score of a mask
+    import dataclasses
+
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+
+    tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
+    settings = dataclasses.replace(tiny, polish_steps=5)
+    recipe = optimise.wall_recipe(settings)
+    sharp, depths = optimise.sharp_walls(recipe)
+    rows = []
+    optimise.optimise_mask(settings, sharp, depths, recipe, rows.append)
+    rates = [r["lr_network"] for r in rows if r["stage"] == "polish"]
+    assert rates == pytest.approx([settings.lr_network * (1 - i / 5) for i in range(5)])
+
+
 def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
     from optisim.cli import build_parser
     from optisim.cli.design import settings_from
