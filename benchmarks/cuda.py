@@ -7,8 +7,8 @@
    both sample the same light paths' distribution, not the same paths).
 3. ``train``: the quick recipe on a composed dataset, on the CPU in float32 and on CUDA
    in float32 and in bfloat16 autocast (``amp``): seconds per epoch and the final L1.
-4. ``design``: ``design aperture --gpu --steps N --no-bench``: seconds per step, the
-   sharp walls rendered by ``cuda_ad_mono``.
+4. ``design``: ``design aperture --gpu --steps N --device cuda --no-bench``: seconds per step
+   of the optimisation on CUDA, the sharp walls rendered by ``cuda_ad_mono``.
 
 Prints what it measured and writes ``cuda.json`` and ``cuda.log`` to ``--out`` (the
 renders, datasets and runs go to ``--work``, a temporary folder unless given). A stage that fails or runs past its
@@ -124,7 +124,7 @@ def stage_train(out: Path, smoke: bool, log: list[str]) -> dict:
 
 def stage_design(out: Path, smoke: bool, steps: int, log: list[str]) -> dict:
     folder = out / "design"
-    size = ["--tiny"] if smoke else ["--gpu", "--steps", str(steps)]
+    size = ["--tiny", "--device", "cpu"] if smoke else ["--gpu", "--steps", str(steps), "--device", "cuda"]
     ok, seconds, tail = optisim("design", "aperture", "--focus", "0.5", "--depths", "0.5:2.5", *size, "--no-bench",
                                 "--out", folder, timeout=420, log=log)
     if not ok:
@@ -133,7 +133,7 @@ def stage_design(out: Path, smoke: bool, steps: int, log: list[str]) -> dict:
     total = design["settings"]["warmup_steps"] + design["settings"]["steps"]
     return {"ok": True, "seconds": round(seconds, 2), "optimise_seconds": design["seconds"], "steps": total,
             "seconds_per_step": design["seconds"] / total, "final_l1_m": design["final_l1_m"],
-            "open_fraction": design["open_fraction"]}
+            "open_fraction": design["open_fraction"], "device": design["device"]}
 
 
 def main() -> int:

@@ -73,6 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="CPU threads of the optimisation, 1 to this machine's cores (default: every core, "
                         "%(default)s here); two designs side by side want 1 each: more threads than cores ran 20x "
                         "slower")
+    a.add_argument("--device", choices=["cpu", "cuda"], default=None,
+                   help="where the optimisation runs (default: CUDA if torch sees it, else the CPU)")
     a.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="benchmark configurations in parallel (default: every core, %(default)s here)")
     checks.add_allow_large(a)
@@ -171,8 +173,10 @@ def run_design(args: argparse.Namespace) -> int:
     from ..errors import OptisimError
     from ..io import check_resumable_folder, mark_output_folder
     from ..progress import progress
+    from ..train.loop import resolve_device
 
     settings = settings_from(args)
+    device = resolve_device(args.device)
     if args.seeds is not None and args.seeds < 1:
         raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
     bench = benchmark_settings(args)
@@ -193,7 +197,7 @@ def run_design(args: argparse.Namespace) -> int:
     renders = settings.depth_count * settings.phases
     print(f"design: {settings.grid} x {settings.grid} grid from {settings.init}, Z_f = {settings.focus:g} m, "
           f"depths {settings.depth_min:g}-{settings.depth_max:g} m: {renders} sharp wall windows to render, "
-          f"{settings.warmup_steps} + {settings.steps} steps"
+          f"{settings.warmup_steps} + {settings.steps} steps on {device.type}"
           + (f" from each of {settings.starts} starts (seeds {settings.seed}-{settings.seed + settings.starts - 1})"
              if settings.starts > 1 else ""))
     if crosses_focus(settings.depth_min, settings.depth_max, settings.focus):
@@ -210,7 +214,7 @@ def run_design(args: argparse.Namespace) -> int:
                     shown["open"] = f"{row['open_fraction']:.2f}"
                 bar.set_postfix(shown)
 
-        result, starts = optimise_starts(settings, sharp, depths, recipe, on_step)
+        result, starts = optimise_starts(settings, sharp, depths, recipe, on_step, device)
     # marked only now: a design stopped before its files leaves no folder behind, and one
     # the user filled meanwhile is refused rather than written into
     mark_output_folder(check_resumable_folder(out))

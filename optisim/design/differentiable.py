@@ -148,6 +148,13 @@ class PSFModel:
             fresnel = tuple(fresnel)
         return cls(camera, tuple(float(z) for z in depths), size, n, repeat, rows, cols, fresnel, dtype)
 
+    def to(self, device: torch.device | str) -> PSFModel:
+        """The model with its matrices on ``device``."""
+        fresnel = None if self.fresnel is None else tuple(
+            dataclasses.replace(f, chirps=f.chirps.to(device), boxes=f.boxes.to(device),
+                                weights=f.weights.to(device), periods=f.periods.to(device)) for f in self.fresnel)
+        return dataclasses.replace(self, rows=self.rows.to(device), cols=self.cols.to(device), fresnel=fresnel)
+
 
 def psf(mask: torch.Tensor, model: PSFModel) -> torch.Tensor:
     """(depths, size, size) unit-sum PSFs of the (n, n) transmission ``mask`` (float64 in

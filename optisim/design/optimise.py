@@ -154,6 +154,8 @@ class DesignResult:
     """(step, transmission grid) for the evolution strip."""
     seconds: float
     """Wall time of the optimisation."""
+    device: str = "cpu"
+    """Where the torch graph ran."""
 
 
 def wall_recipe(settings: DesignSettings, aperture: str = "open"):
@@ -246,8 +248,9 @@ def surrogate_agreement(recipe, aperture_name: str, sharp: list[np.ndarray], dep
 
 
 def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.ndarray, recipe,
-                  on_step: Callable[[dict], None] | None = None) -> DesignResult:
-    """Optimise the mask grid and a depth network together on layouts composed from ``sharp``."""
+                  on_step: Callable[[dict], None] | None = None, device: torch.device | str = "cpu") -> DesignResult:
+    """Optimise the mask grid and a depth network together on layouts composed from ``sharp``,
+    the torch graph (walls, PSFs, network) on ``device``."""
     from ..factory.compose import draw_layout
     from ..factory.observe import camera_for
     from ..render.layered import widened
@@ -257,25 +260,26 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     from .symmetry import crosses_focus
 
     t0 = time.perf_counter()
+    device = torch.device(device)
     torch.manual_seed(settings.seed)
     rng = np.random.default_rng(settings.seed)
     grid = settings.grid
     sub = max(1, 104 // grid)  # raster pixels per cell: the PSF sees each cell as a block
     n = grid * sub
     allowed_np = allowed_cells(grid, settings.nozzle_mm)
-    allowed = torch.from_numpy(allowed_np.astype(np.float64))
+    allowed = torch.from_numpy(allowed_np.astype(np.float64)).to(device)
     disc = disc_cells(grid)
     start = initial_grid(settings.init, grid, settings.nozzle_mm, settings.seed)
-    logits = torch.tensor(to_logits(start, settings.start_logit, rng), requires_grad=True)
+    logits = torch.tensor(to_logits(start, settings.start_logit, rng), device=device, requires_grad=True)
     camera = camera_for(recipe)
     k = recipe.render.supersample  # the sharp walls' sub-pixels per pixel side, as the bank's
     size, margin = psf_window(camera, depths, k)
-    model = diff.PSFModel.build(widened(camera, 0, k), depths, size, n, dtype=torch.float32)
+    model = diff.PSFModel.build(widened(camera, 0, k), depths, size, n, dtype=torch.float32).to(device)
     emulator = recipe.events
-    frames = [torch.from_numpy(p) for p in sharp]  # per phase (K, T, kH, kW)
+    frames = [torch.from_numpy(p).to(device) for p in sharp]  # per phase (K, T, kH, kW)
     height, width = sharp[0].shape[-2] // k, sharp[0].shape[-1] // k
     check_window(settings.crop, margin, height, width)
-    net = DepthNet(ModelConfig(widths=settings.network, min_depth=0.3, max_depth=3.0))
+    net = DepthNet(ModelConfig(widths=settings.network, min_depth=0.3, max_depth=3.0)).to(device)
     opt_net = torch.optim.Adam(net.parameters(), lr=settings.lr_network)
     opt_mask = torch.optim.Adam([logits], lr=settings.lr_mask)
     inverse = 1.0 / depths
@@ -301,8 +305,8 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
             level = np.where(d > 0, np.abs(1.0 / np.maximum(d, 1e-6)[..., None] - inverse).argmin(-1), -1)
             depth_maps.append(np.where(d > 0, depths[np.maximum(level, 0)], 0.0))
             levels.append(level)
-        batch = diff.compose(walls, torch.from_numpy(np.stack(levels)))
-        return batch, torch.from_numpy(np.stack(depth_maps)[:, None]).float()
+        batch = diff.compose(walls, torch.from_numpy(np.stack(levels)).to(device))
+        return batch, torch.from_numpy(np.stack(depth_maps)[:, None]).float().to(device)
 
     for step in range(total):
         designing = step >= settings.warmup_steps
@@ -334,14 +338,15 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
                "hard": bool(progress >= 1 - settings.hard_fraction), "flips": flips}
         losses.append(row)
         if step in keep:
-            snapshots.append((step, soft.detach().numpy().copy()))
+            snapshots.append((step, soft.detach().cpu().numpy().copy()))
         if on_step is not None:
             on_step(row)
-    final = torch.sigmoid(settings.beta_max * logits).detach().numpy() * allowed_np
-    grid_out = project_printable(final, allowed_np, logits.detach().numpy(), settings.min_open_fraction, disc)
+    final = torch.sigmoid(settings.beta_max * logits).detach().cpu().numpy() * allowed_np
+    grid_out = project_printable(final, allowed_np, logits.detach().cpu().numpy(), settings.min_open_fraction, disc)
     if symmetric_matters and np.array_equal(grid_out, grid_out[::-1, ::-1]):
         raise RuntimeError("the designed mask is centrosymmetric although the depth range crosses focus")
-    printed = torch.from_numpy(grid_out.astype(np.float64)).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
+    printed = torch.from_numpy(grid_out.astype(np.float64)).to(device)
+    printed = printed.repeat_interleave(sub, 0).repeat_interleave(sub, 1)
     # the network's rate falls to zero over the polish: at the full rate its last steps
     # decided the score (one mask read 22 or 59 cm from networks a last bit apart; 15.2
     # and 15.5 with the decay)
@@ -366,7 +371,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
             if on_step is not None:
                 on_step({"stage": "score", "step": i, "l1_m": held_out[-1]})
     return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, str(device))
 
 
 def work_units(settings: DesignSettings) -> int:
@@ -378,10 +383,12 @@ def work_units(settings: DesignSettings) -> int:
 
 
 def optimise_starts(settings: DesignSettings, sharp: list[np.ndarray], depths: np.ndarray, recipe,
-                    on_step: Callable[[dict], None] | None = None) -> tuple[DesignResult, list[DesignResult]]:
+                    on_step: Callable[[dict], None] | None = None,
+                    device: torch.device | str = "cpu") -> tuple[DesignResult, list[DesignResult]]:
     """``settings.starts`` optimisations, from seeds ``seed``, ``seed + 1``, ...: the one with
     the lowest held-out L1, and all of them in the order run."""
-    results = [optimise_mask(dataclasses.replace(settings, seed=settings.seed + i), sharp, depths, recipe, on_step)
+    results = [optimise_mask(dataclasses.replace(settings, seed=settings.seed + i), sharp, depths, recipe, on_step,
+                             device)
                for i in range(settings.starts)]
     return min(results, key=lambda r: r.held_out_l1_m), results
 
@@ -471,7 +478,7 @@ def write_design(result: DesignResult, settings: DesignSettings, out: Path,
             "grid": result.grid.astype(int).tolist(),
             "open_fraction": aperture.open_fraction, "open_area_mm2": aperture.open_area_mm2,
             "printability": report.summary(), "tells_front_from_back": tells_front_from_back(aperture.raster(256)),
-            "seconds": round(result.seconds, 1),
+            "seconds": round(result.seconds, 1), "device": result.device,
             "final_l1_m": float(np.mean([r["l1_m"] for r in result.losses[-20:]])),
             "losses": result.losses})
     return {"svg": out / "mask.svg", "stl": out / "mask.stl", "loss": out / "loss_curve.png",

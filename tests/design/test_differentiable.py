@@ -59,6 +59,33 @@ def assert_gradients_agree(loss, logits, eps, rel, floor):
         assert abs(numeric - grad[i, j]) <= rel * max(abs(numeric), floor), (i, j, numeric, grad[i, j])
 
 
+@pytest.mark.parametrize("diffraction", [True, False])
+def test_the_psf_model_moves_whole_to_a_device(diffraction):
+    # the design's path onto CUDA, which this machine does not have: on torch's meta
+    # device every tensor of the model is there and the walls' event frames form there
+    import dataclasses
+
+    from optisim.events import EmulatorConfig
+
+    model = diff.PSFModel.build(CAMERA, [0.5, 2.0], 33, 26, diffraction=diffraction).to("meta")
+
+    def tensors(obj):
+        for field in dataclasses.fields(obj):
+            value = getattr(obj, field.name)
+            for item in value if isinstance(value, tuple) else (value,):
+                if isinstance(item, torch.Tensor):
+                    yield item
+                elif dataclasses.is_dataclass(item):
+                    yield from tensors(item)
+
+    found = list(tensors(model))
+    assert len(found) == (2 + 4 * 2 if diffraction else 2) and all(t.device.type == "meta" for t in found)
+    mask = torch.ones(26, 26, device="meta")
+    sharp = torch.ones(2, 3, 40, 40, device="meta")
+    frames = diff.wall_event_frames(mask, model, sharp, EmulatorConfig.preset("default"), 2)
+    assert frames.device.type == "meta" and tuple(frames.shape) == (2, 20, 20)
+
+
 def test_gradients_of_the_image_formation_agree_with_finite_differences():
     """Mask logits -> PSF -> coded frames -> expected counts -> composed frame, float64 throughout."""
     from optisim.events import EmulatorConfig

@@ -297,6 +297,18 @@ def test_a_design_stopped_while_it_writes_leaves_the_earlier_design_whole(cli, t
     assert {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
+def test_a_design_runs_where_asked_and_refuses_a_missing_cuda(cli, tmp_path, monkeypatch):
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--steps", "0", "--device", "cpu",
+                 "--no-bench")
+    assert result.code == 0, result.err
+    assert "steps on cpu" in result.out
+    assert json.loads((tmp_path / "d" / "design.json").read_text())["device"] == "cpu"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    refused = cli("design", "aperture", "--out", tmp_path / "e", "--tiny", "--device", "cuda", "--no-bench")
+    assert_one_line_error(refused, "--device cuda", "no CUDA device")
+    assert not (tmp_path / "e").exists()
+
+
 def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "near"), "--depths")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--depths", "2:1"), "--depths")
