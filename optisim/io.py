@@ -1,9 +1,10 @@
 """File output that never leaves a half-written file, and the formats shared by stages.
 
 Every writer goes through :func:`atomic_path` (one file), :func:`atomic_dir` (a folder
-of outputs) or :func:`staged` (the files of one result in a folder that holds more): the data is written under a hidden temporary name beside the target and
-renamed into place only when complete, so a crash or a bad input leaves nothing a
-reader could mistake for a result. A folder optisim writes carries :data:`MARKER`; only
+of outputs) or :func:`staged` (the files of one result in a folder that holds more):
+the data is written under a hidden temporary name beside the target and renamed into
+place only when complete, so a crash or a bad input leaves nothing a reader could
+mistake for a result. A folder optisim writes carries :data:`MARKER`; only
 such a folder is ever replaced, so a folder of the user's own is never deleted. Verbs
 check their outputs before any work with :func:`check_output_folder` and
 :func:`check_output_file`.
