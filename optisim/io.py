@@ -191,8 +191,9 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
 def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
     """Yield a hidden folder inside ``folder`` to write the entries ``names`` into (files, or
     folders given :data:`MARKER`); on success they replace their namesakes in ``folder`` all
-    together, and a namesake left unwritten goes too if it is ours (a file, or a folder that
-    carries the marker). On any exception ``folder`` is left as it was.
+    together, and a namesake left unwritten goes too if it is a folder that carries the
+    marker (a file cannot say whose it is, so it stays). On any exception ``folder`` is left
+    as it was.
 
     For the files of one result that must not be mixed with an earlier run's, in a folder
     that holds other work (a design's mask, its STL and its record beside its benchmark).
@@ -206,12 +207,12 @@ def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
         moves: list[tuple[Path | None, Path]] = []
         for name in names:
             source, target = stage / name, folder / name
-            theirs = target.is_dir() and not target.is_symlink() and not is_optisim_output(target)
+            ours = target.is_dir() and not target.is_symlink() and is_optisim_output(target)
             if source.exists():
-                if theirs and any(target.iterdir()):
+                if target.is_dir() and not target.is_symlink() and not ours and any(target.iterdir()):
                     raise OptisimError(f"{target}: folder is not empty and was not written by optisim; move it away")
                 moves.append((source, target))
-            elif target.is_symlink() or target.is_file() or (target.is_dir() and not theirs):
+            elif ours:
                 moves.append((None, target))
         _swap_together(moves)
     finally:

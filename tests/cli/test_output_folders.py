@@ -156,8 +156,8 @@ def test_staged_files_replace_the_old_ones_together_and_leave_the_rest(tmp_path)
     (out / "benchmark.txt").write_text("other work")  # not named: kept
     with staged(out, ["a.txt", "b.txt", "c.txt", "parts"]) as stage:
         (stage / "a.txt").write_text("new a")
-        (stage / "c.txt").write_text("new c")  # b.txt not written this time: the old one goes
-    assert _tree(out) == {MARKER: (out / MARKER).read_text(), "a.txt": "new a", "c.txt": "new c",
+        (stage / "c.txt").write_text("new c")  # b.txt not written: a file cannot say whose it is, so it stays
+    assert _tree(out) == {MARKER: (out / MARKER).read_text(), "a.txt": "new a", "b.txt": "old b", "c.txt": "new c",
                           "benchmark.txt": "other work"}
     assert not (out / "parts").exists()  # ours, and not written: an earlier run's parts are not this one's
 
@@ -197,9 +197,11 @@ def test_a_stage_never_removes_a_folder_of_the_users(tmp_path):
     out = mark_output_folder(tmp_path / "out")
     (out / "parts").mkdir()
     (out / "parts" / "mine.txt").write_text("the user's")
-    with staged(out, ["a.txt", "parts"]) as stage:  # not written: the user's folder stays
+    (out / "notes.txt").write_text("the user's notes")
+    with staged(out, ["a.txt", "parts", "notes.txt"]) as stage:  # not written: the user's folder and file stay
         (stage / "a.txt").write_text("new a")
     assert (out / "parts" / "mine.txt").read_text() == "the user's"
+    assert (out / "notes.txt").read_text() == "the user's notes"
     with pytest.raises(OptisimError, match="not written by optisim"), staged(out, ["parts"]) as stage:
         mark_output_folder(stage / "parts")
     assert (out / "parts" / "mine.txt").read_text() == "the user's" and not list(out.glob(".*tmp*"))
