@@ -4,7 +4,8 @@ Every writer goes through :func:`atomic_path` (one file), :func:`atomic_dir` (a 
 of outputs) or :func:`staged` (the files of one result in a folder that holds more):
 the data is written under a hidden temporary name beside the target and renamed into
 place only when complete, so a crash or a bad input leaves nothing a reader could
-mistake for a result. A folder optisim writes carries :data:`MARKER`; only
+mistake for a result (a run killed outright leaves its temporary folder, which the next
+run into the same place removes). A folder optisim writes carries :data:`MARKER`; only
 such a folder is ever replaced, so a folder of the user's own is never deleted. Verbs
 check their outputs before any work with :func:`check_output_folder` and
 :func:`check_output_file`.
@@ -16,8 +17,10 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
+import socket
 import uuid
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -36,6 +39,37 @@ MARKER = ".optisim-output"
 
 def _temporary_sibling(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
+def _clear_stale_siblings(path: Path) -> None:
+    """Remove the temporary folders beside ``path`` that an optisim command killed outright
+    (SIGKILL, a power cut: no handler runs) left: named as :func:`_temporary_sibling` names
+    them, carrying :data:`MARKER` written on this host, by a process that is gone. A live
+    writer's, another host's (a shared disk) and anything without the marker stay."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.tmp-(\d+)-[0-9a-f]{{8}}")
+    with contextlib.suppress(OSError):
+        for entry in path.parent.iterdir():
+            found = pattern.fullmatch(entry.name)
+            if found and entry.is_dir() and not entry.is_symlink() and _written_here(entry) \
+                    and not _running(int(found.group(1))):
+                shutil.rmtree(entry, ignore_errors=True)
+
+
+def _written_here(folder: Path) -> bool:
+    try:
+        return json.loads((folder / MARKER).read_text()).get("host") == socket.gethostname()
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
 
 
 def ensure_writable_dir(directory: Path) -> None:
@@ -149,7 +183,8 @@ def mark_output_folder(path: str | Path) -> Path:
     """Create ``path`` and give it :data:`MARKER`: for a folder written in place (it resumes)."""
     path = Path(path)
     ensure_writable_dir(path)
-    (path / MARKER).write_text(json.dumps({"format": "optisim-output/1", "optisim_version": __version__}) + "\n")
+    (path / MARKER).write_text(json.dumps({"format": "optisim-output/1", "optisim_version": __version__,
+                                           "host": socket.gethostname()}) + "\n")
     return path
 
 
@@ -200,9 +235,11 @@ def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
     """
     folder = Path(folder)
     ensure_writable_dir(folder)
+    _clear_stale_siblings(folder / "staged")
     stage = _temporary_sibling(folder / "staged")
     stage.mkdir()
     try:
+        mark_output_folder(stage)  # says, if this process is killed outright, whose it was
         yield stage
         moves: list[tuple[Path | None, Path]] = []
         for name in names:
@@ -273,6 +310,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     path = Path(path)
     _check_replaceable(path, overwrite)
     ensure_writable_dir(path.parent)
+    _clear_stale_siblings(path)
     tmp = _temporary_sibling(path)
     tmp.mkdir()
     try:

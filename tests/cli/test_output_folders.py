@@ -282,6 +282,48 @@ def test_a_killed_run_removes_its_temporary_folder(tmp_path, sig):
     assert list(tmp_path.iterdir()) == []
 
 
+
+def test_the_next_run_clears_what_a_run_killed_outright_left(tmp_path):
+    # SIGKILL runs no handler: the hidden folder stays until a run into the same place clears it
+    code, _ = signalled_bank_run(tmp_path, "0.3:2.5:0.0025", 129, default_signals, signal.SIGKILL, after=0.3,
+                                 timeout=60)
+    assert code == -signal.SIGKILL
+    left = [p.name for p in tmp_path.iterdir()]
+    assert len(left) == 1 and left[0].startswith(".bank.tmp-")
+    again = subprocess.run([sys.executable, "-m", "optisim.cli", "psf-bank", "--renderer", "wave", "--depths",
+                            "0.5:1.5:0.5", "--size", "33", "--out", str(tmp_path / "bank")], cwd=tmp_path,
+                           env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["bank"]
+
+
+def test_only_a_dead_writers_stage_of_this_host_is_cleared(tmp_path):
+    import json
+    import socket
+
+    out = mark_output_folder(tmp_path / "out")
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    dead = int(gone.stdout)
+
+    def stage(pid: int, host: str | None, tag: str) -> Path:
+        folder = out / f".staged.tmp-{pid}-{tag}"
+        folder.mkdir()
+        (folder / "mask.svg").write_text("half written")
+        if host is not None:
+            (folder / MARKER).write_text(json.dumps({"host": host}))
+        return folder
+
+    stale = stage(dead, socket.gethostname(), "0000aaaa")
+    kept = [stage(os.getpid(), socket.gethostname(), "0000bbbb"),  # a live writer's
+            stage(dead, "another-host", "0000cccc"),  # a shared disk: its pid says nothing here
+            stage(dead, None, "0000dddd")]  # no marker: not known to be optisim's
+    (out / f".staged.tmp-{dead}-0000eeee").write_text("a file")  # files carry no marker
+    with staged(out, ["a.txt"]) as new:
+        (new / "a.txt").write_text("new a")
+    assert not stale.exists() and all(k.is_dir() for k in kept)
+    assert (out / f".staged.tmp-{dead}-0000eeee").is_file() and (out / "a.txt").read_text() == "new a"
+
 def test_a_run_under_nohup_outlives_a_hangup(tmp_path):
     code, err = signalled_bank_run(tmp_path, "0.3:2.5:0.02", 65, ignore_hangup, signal.SIGHUP, after=0.0, timeout=120)
     assert code == 0, err
