@@ -33,6 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--focus", type=float, default=0.5, help="focus distance Z_f in metres (default 0.5)")
     a.add_argument("--depths", default="0.5:2.5", help="design depth range MIN:MAX in metres (default 0.5:2.5)")
     a.add_argument("--out", required=True, type=Path, help="output directory")
+    a.add_argument("--camera", type=Path, default=None,
+                   help="camera TOML designed for (e.g. from optisim calibrate psf: its focal length, mask scale and, "
+                        "with --sensor crop, pixel pitch; the benchmark beside the six takes it too); --focus still "
+                        "sets the focus distance")
     a.add_argument("--init", choices=["random", "w", "levin"], default="random",
                    help="starting mask (default random)")
     shape = a.add_mutually_exclusive_group()
@@ -81,15 +85,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.set_defaults(func=run_design)
 
 
-def parse_range(text: str, focus: float) -> tuple[float, float]:
+def parse_range(text: str, focus: float, focal_length: float) -> tuple[float, float]:
     from ..errors import OptisimError
 
     try:
         lo, hi = (float(v) for v in text.split(":"))
     except ValueError:
         raise OptisimError(f"--depths {text!r}: expected MIN:MAX in metres, e.g. 0.5:2.5") from None
-    if not 0.016 < lo < hi:
-        raise OptisimError(f"--depths {text!r}: need 0.016 < MIN < MAX (metres beyond the 16 mm focal length)")
+    if not focal_length < lo < hi:
+        raise OptisimError(f"--depths {text!r}: need {focal_length:g} < MIN < MAX (metres beyond the "
+                           f"{1e3 * focal_length:g} mm focal length)")
     if lo <= focus / 2:
         raise OptisimError(f"--depths {text!r}: MIN must exceed half the focus distance ({focus / 2:g} m), "
                            "where the blur in front of focus exceeds that of infinity")
@@ -103,11 +108,13 @@ def settings_from(args: argparse.Namespace):
     from ..design.optimise import DesignSettings
     from ..errors import OptisimError
 
-    if args.focus <= 0.016:
-        raise OptisimError(f"--focus {args.focus}: must exceed the 16 mm focal length")
-    lo, hi = parse_range(args.depths, args.focus)
+    camera = design_camera(args)
+    focal = camera.lens.focal_length
+    if args.focus <= focal:
+        raise OptisimError(f"--focus {args.focus}: must exceed the {1e3 * focal:g} mm focal length")
+    lo, hi = parse_range(args.depths, args.focus, focal)
     common = {"focus": args.focus, "depth_min": lo, "depth_max": hi, "init": args.init, "seed": args.seed,
-              "sensor": args.sensor}
+              "sensor": args.sensor, "camera": camera}
     if args.tiny:
         settings = DesignSettings(**common, depth_count=2, phases=1, sharp_spp=2, steps=6, warmup_steps=2, batch=2,
                                   crop=(48, 80), network=(4, 8), snapshots=3, polish_steps=2,
@@ -151,15 +158,24 @@ def settings_from(args: argparse.Namespace):
     return dataclasses.replace(settings, starts=args.starts)
 
 
+def design_camera(args: argparse.Namespace):
+    """The camera of ``--camera``, or the full sensor's preset."""
+    from ..config import CameraConfig, from_dict, load_toml
+
+    if args.camera is None:
+        return CameraConfig.preset("full")
+    return from_dict(CameraConfig, load_toml(args.camera), f"{args.camera}: ")
+
+
 def benchmark_settings(args: argparse.Namespace):
     """Settings of the benchmark beside the six masks: --bench's (--tiny's), with --seeds, on
-    the design's --sensor."""
+    the design's --sensor and camera."""
     import dataclasses
 
     from ..design.run import BenchSettings
 
     bench = BenchSettings.tiny() if args.tiny else getattr(BenchSettings, args.bench)()
-    bench = dataclasses.replace(bench, learned_sensor=args.sensor)
+    bench = dataclasses.replace(bench, learned_sensor=args.sensor, camera=design_camera(args))
     return bench if args.seeds is None else dataclasses.replace(bench, seeds=args.seeds)
 
 

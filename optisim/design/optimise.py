@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
+from ..config import CameraConfig
 from .grid import (allowed_cells, asymmetry, diff_penalties, disc_cells, grid_svg, initial_grid, project_printable,
                    to_logits)
 
@@ -75,6 +76,10 @@ class DesignSettings:
     the W and Levin's mask read 7-9 cm lower than a 13 x 13 design of ``small``; a design
     there at the CPU defaults reads 8-10 cm behind them, its network under-trained: a task
     for the GPU settings, README)."""
+    camera: CameraConfig = dataclasses.field(default_factory=lambda: CameraConfig.preset("full"))
+    """The camera designed for (``--camera``, e.g. from ``optisim calibrate psf``): its lens's
+    focal length and mask scale, and for ``crop`` its pixel pitch, as the benchmark takes
+    them; the focus is ``focus``."""
     depth_count: int = 6
     """Wall depths of the event frames the layouts are composed from (even in 1/Z)."""
     phases: int = 2
@@ -159,14 +164,13 @@ class DesignResult:
 
 
 def wall_recipe(settings: DesignSettings, aperture: str = "open"):
-    """The factory's planar-wall recipe at the design's focus and bank depths, with the
-    few large shapes the design's figures were measured with."""
-    from ..config import SENSOR_PRESETS
+    """The factory's planar-wall recipe at the design's focus and bank depths, for its
+    camera, with the few large shapes the design's figures were measured with."""
     from ..factory.recipe import load_recipe
-    from .run import FEW_LARGE_SHAPES, sensor_overrides
+    from .run import FEW_LARGE_SHAPES, camera_overrides
 
-    pitch = sensor_overrides(settings.sensor, SENSOR_PRESETS["full"].pixel_pitch)
-    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, *pitch, f'aperture="{aperture}"',
+    camera = camera_overrides(settings.camera, settings.sensor)
+    return load_recipe("planar_wall", [*FEW_LARGE_SHAPES, *camera, f'aperture="{aperture}"',
                                        f"camera.lens.focus_distance={settings.focus}",
                                        f"bank.depth_min={settings.depth_min}", f"bank.depth_max={settings.depth_max}",
                                        f"bank.depth_count={settings.depth_count}", f"bank.phases={settings.phases}",

@@ -277,10 +277,17 @@ LEARNED_SENSORS = {"small": "the small camera (320 x 180, the field of view at 4
 def learned_overrides(settings: BenchSettings, aperture_source: str, focus: float) -> list[str]:
     """What every recipe of the learned part takes from the configuration: the aperture,
     the focus, the camera's lens and, for ``crop``, its pixel pitch."""
-    lens = settings.camera.lens
-    common = [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
-              f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}"]
-    return [*common, *sensor_overrides(settings.learned_sensor, settings.camera.sensor.pixel_pitch)]
+    return [f"aperture={aperture_source!r}".replace("'", '"'), f"camera.lens.focus_distance={focus}",
+            *camera_overrides(settings.camera, settings.learned_sensor)]
+
+
+def camera_overrides(camera: CameraConfig, sensor: str) -> list[str]:
+    """What a recipe of the learned part takes from ``camera``, for the benchmark and the
+    design alike: the lens's focal length and mask scale and, for ``crop``, the pixel pitch
+    (the recipes keep their 320 x 180 pixels)."""
+    lens = camera.lens
+    return [f"camera.lens.focal_length={lens.focal_length!r}", f"camera.lens.mask_scale={lens.mask_scale!r}",
+            *sensor_overrides(sensor, camera.sensor.pixel_pitch)]
 
 
 def sensor_overrides(sensor: str, pitch: float) -> list[str]:

@@ -440,3 +440,41 @@ def test_the_design_images_its_walls_on_the_sensor_its_benchmark_reads():
         assert camera.pixel_pitch == SENSOR_PRESETS[preset].pixel_pitch
     with pytest.raises(OptisimError, match="small, crop"):
         optimise.wall_recipe(optimise.DesignSettings(sensor="full"))
+
+
+def test_a_design_for_a_calibrated_camera_blurs_its_walls_through_that_lens(cli, tmp_path):
+    """--camera (as ``calibrate psf`` writes it) sets the lens the walls are blurred with and
+    the pitch of the crop, for the design and the benchmark beside it alike: the blur of the
+    design's camera is Eq. 1 for the file's focal length and mask scale."""
+    from optisim.cli import build_parser
+    from optisim.cli.design import benchmark_settings, settings_from
+    from optisim.factory.observe import camera_for
+
+    camera = tmp_path / "camera.toml"
+    camera.write_text('preset = "full"\n[lens]\nfocal_length = 0.025\nmask_scale = 0.9\n'
+                      '[sensor]\npixel_pitch = 6e-6\n')
+    args = build_parser().parse_args(["design", "aperture", "--out", "x", "--sensor", "crop", "--camera", str(camera)])
+    settings = settings_from(args)
+    seen = camera_for(optimise.wall_recipe(settings))
+    assert (seen.sensor.width, seen.sensor.height, seen.sensor.pixel_pitch) == (320, 180, 6e-6)
+    # Eq. 1: the blur circle is the stop's diameter times f / (Z_f - f) times |Z - Z_f| / Z
+    stop = 9e-3 * 0.9
+    for z in (0.3, 1.0, 2.5):
+        expected = stop * 0.025 / (0.5 - 0.025) * abs(z - 0.5) / z / 6e-6
+        assert optimise.optics_blur(seen, z) == pytest.approx(expected, rel=1e-9)
+    assert benchmark_settings(args).camera == settings.camera  # the benchmark beside it: the same lens
+    default = camera_for(optimise.wall_recipe(settings_from(build_parser().parse_args(
+        ["design", "aperture", "--out", "x", "--sensor", "crop"]))))
+    assert (default.lens.focal_length, default.lens.mask_scale, default.sensor.pixel_pitch) == (0.016, 1.0, 4.86e-6)
+
+    out = tmp_path / "d"
+    result = cli("design", "aperture", "--out", out, "--tiny", "--steps", "0", "--no-bench", "--camera", camera)
+    assert result.code == 0, result.err
+    lens = json.loads((out / "design.json").read_text())["settings"]["camera"]["lens"]
+    assert (lens["focal_length"], lens["mask_scale"]) == (0.025, 0.9)
+    for bad, says in (("[lens]\nfocal_length = -1\n", "focal_length"), ("[lens\n", "invalid TOML")):
+        camera.write_text(bad)
+        assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "e", "--tiny", "--camera", camera), says)
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "e", "--camera", tmp_path / "none.toml"),
+                          "no such file")
+    assert not (tmp_path / "e").exists()
