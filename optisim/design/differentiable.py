@@ -210,13 +210,15 @@ def coded_frames(sharp: torch.Tensor, psfs: torch.Tensor, open_fraction: torch.T
     return (full[..., r:r + h, r:r + w] * open_fraction).clamp_min(0.0)
 
 
-def coded_walls(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, supersample: int = 1) -> torch.Tensor:
+def coded_walls(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, supersample: int = 1,
+                psfs: torch.Tensor | None = None) -> torch.Tensor:
     """(K, T, H, W) coded frames of the walls at the model's depths through ``mask``, as
     the bank's convolution renderer forms them: the sharp frames (K, T, kH, kW) on k x k
     sub-pixels convolved with the PSF at their pitch (the model's camera), then the mean
     over each pixel's sub-pixels (a whole-pixel sharp image and a pixel-integrated PSF
-    would integrate each dot over a pixel twice)."""
-    psfs = psf(mask, model).to(sharp.dtype)  # float32 frames: the FFTs need no more
+    would integrate each dot over a pixel twice). ``psfs``: the model's PSFs of ``mask``,
+    where they are already computed."""
+    psfs = (psf(mask, model) if psfs is None else psfs).to(sharp.dtype)  # float32 frames: the FFTs need no more
     fraction = mask.to(torch.float64).mean() / _disc_fraction(mask.shape[0])
     coded = coded_frames(sharp, psfs, fraction)
     if supersample == 1:
@@ -226,24 +228,16 @@ def coded_walls(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, supers
 
 
 def wall_event_frames(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, config: EmulatorConfig,
-                      supersample: int = 1) -> torch.Tensor:
+                      supersample: int = 1, psfs: torch.Tensor | None = None) -> torch.Tensor:
     """(K, H, W) expected event counts of the walls at the model's depths through ``mask``
     (:func:`coded_walls`)."""
-    return expected_counts(coded_walls(mask, model, sharp, supersample).transpose(0, 1), config)
+    return expected_counts(coded_walls(mask, model, sharp, supersample, psfs).transpose(0, 1), config)
 
 
 def _disc_fraction(n: int) -> float:
     """Share of the bounding square covered by the frame disc (open fraction is of the disc)."""
     c = (np.arange(n) + 0.5) / n - 0.5
     return float(np.mean(np.hypot(*np.meshgrid(c, c)) <= 0.5))
-
-
-def compose(wall_frames: torch.Tensor, level: torch.Tensor) -> torch.Tensor:
-    """Event frames (B, 1, H, W) of layouts: each pixel takes the wall frame of its depth
-    level (B, H, W; -1 where nothing is: no events)."""
-    k = wall_frames.shape[0]
-    onehot = F.one_hot(level.clamp_min(0), k).to(wall_frames.dtype) * (level >= 0)[..., None]
-    return torch.einsum("bhwk,khw->bhw", onehot, wall_frames)[:, None]
 
 
 def masked_l1(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:

@@ -6,8 +6,9 @@ projection and the SVG). Each cell has a logit; its transmission is
 ``hard_fraction`` of the steps the forward pass uses the binary mask (straight-through
 gradients), so the network learns the mask that will be printed.
 
-Every step composes random depth layouts (the factory's :func:`draw_layout`) from the
-expected event frames of walls at the design depths (:mod:`.differentiable`), runs the
+Every step images random layouts (the factory's :func:`draw_layers`) as the factory images
+its training samples (:mod:`.layouts`: parallax, blurred coverage, projector shadows) from
+the expected event frames of walls at the design depths (:mod:`.differentiable`), runs the
 network and back-propagates the L1 loss plus printability penalties to both:
 
 * corner contacts: two cells meeting only at a corner (a zero-width joint or a detached
@@ -255,12 +256,14 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
                   on_step: Callable[[dict], None] | None = None, device: torch.device | str = "cpu") -> DesignResult:
     """Optimise the mask grid and a depth network together on layouts composed from ``sharp``,
     the torch graph (walls, PSFs, network) on ``device``."""
-    from ..factory.compose import draw_layout
+    from ..factory.bank import parallax as bank_parallax
+    from ..factory.compose import draw_layers
     from ..factory.observe import camera_for
     from ..render.layered import widened
     from ..train.config import ModelConfig
     from ..train.model import DepthNet
     from . import differentiable as diff
+    from .layouts import Window, image_layouts, layout_stack, parallax_room, to_device
     from .symmetry import crosses_focus
 
     t0 = time.perf_counter()
@@ -286,7 +289,6 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     net = DepthNet(ModelConfig(widths=settings.network, min_depth=0.3, max_depth=3.0)).to(device)
     opt_net = torch.optim.Adam(net.parameters(), lr=settings.lr_network)
     opt_mask = torch.optim.Adam([logits], lr=settings.lr_mask)
-    inverse = 1.0 / depths
     symmetric_matters = crosses_focus(settings.depth_min, settings.depth_max, settings.focus)
     total = settings.warmup_steps + settings.steps
     keep = set(np.linspace(settings.warmup_steps, total - 1, settings.snapshots).round().astype(int).tolist())
@@ -294,23 +296,30 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     ch, cw = settings.crop
     previous = None  # the binary mask of the last step, for the flips each step makes
 
+    parallax = bank_parallax(recipe)
+    room = parallax_room(parallax, depths, ((height - ch - 2 * margin) // 2, (width - cw - 2 * margin) // 2))
+
     def draw(rng: np.random.Generator, mask: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``count`` layouts in one random window, composed from the walls seen through ``mask``."""
-        # one window for the whole batch: the walls are re-blurred only there (with a margin
-        # of half a PSF, so the crop's edges see the light from outside)
+        """``count`` layouts in one random window, imaged as the factory images them from the
+        walls seen through ``mask``."""
+        # one window for the whole batch: the walls are re-blurred only there, with room for
+        # the parallax gathers and a margin of half a PSF (the light from outside)
         phase = int(rng.integers(len(frames)))
-        y = int(rng.integers(margin, height - ch - margin + 1))
-        x = int(rng.integers(margin, width - cw - margin + 1))
-        window = frames[phase][..., k * (y - margin):k * (y + ch + margin), k * (x - margin):k * (x + cw + margin)]
-        walls = diff.wall_event_frames(mask, model, window, emulator, k).float()[:, margin:-margin, margin:-margin]
-        depth_maps, levels = [], []
-        for _ in range(count):
-            d = draw_layout(rng, height, width, recipe.layout)[y:y + ch, x:x + cw]
-            level = np.where(d > 0, np.abs(1.0 / np.maximum(d, 1e-6)[..., None] - inverse).argmin(-1), -1)
-            depth_maps.append(np.where(d > 0, depths[np.maximum(level, 0)], 0.0))
-            levels.append(level)
-        batch = diff.compose(walls, torch.from_numpy(np.stack(levels)).to(device))
-        return batch, torch.from_numpy(np.stack(depth_maps)[:, None]).float().to(device)
+        y = int(rng.integers(margin + room[0], height - ch - margin - room[0] + 1))
+        x = int(rng.integers(margin + room[1], width - cw - margin - room[1] + 1))
+        window = Window(y, x, ch, cw, *room, margin)
+        wy, wx = window.walls
+        sharp = frames[phase][..., k * (wy.start - margin):k * (wy.stop + margin),
+                              k * (wx.start - margin):k * (wx.stop + margin)]
+        psfs = diff.psf(mask, model)
+        walls = diff.wall_event_frames(mask, model, sharp, emulator, k, psfs).float()[:, margin:-margin,
+                                                                                    margin:-margin]
+        stack = None
+        while stack is None or not bool((stack.depth > 0).any()):  # nothing in the window teaches nothing
+            layouts = [draw_layers(rng, height, width, recipe.layout) for _ in range(count)]
+            stack = layout_stack(layouts, (height, width), window, depths, parallax, rng)
+        stack = to_device(stack, device)
+        return image_layouts(walls, psfs, stack, window, count, k), stack.depth[:, None]
 
     for step in range(total):
         designing = step >= settings.warmup_steps

@@ -159,11 +159,12 @@ def blurred(mask: np.ndarray, psf: np.ndarray) -> np.ndarray:
     return out
 
 
-def bank_levels(bank: Bank, z: np.ndarray, u: float) -> np.ndarray:
-    """The bank depth index each pixel of depth ``z`` is imaged from: the nearer or the
-    farther bank depth around it, the farther with its weight in 1/Z. One uniform ``u``
-    per layer, so a slanted layer changes level along a line, not pixel by pixel."""
-    inverse = 1.0 / bank.depths  # decreasing
+def bank_levels(depths: np.ndarray, z: np.ndarray, u: float) -> np.ndarray:
+    """The index into the bank's ``depths`` each pixel of depth ``z`` is imaged from: the
+    nearer or the farther bank depth around it, the farther with its weight in 1/Z. One
+    uniform ``u`` per layer, so a slanted layer changes level along a line, not pixel by
+    pixel."""
+    inverse = 1.0 / depths  # decreasing
     k = np.clip(np.searchsorted(-inverse, -1.0 / z, side="right") - 1, 0, len(inverse) - 2)
     w = np.clip((inverse[k] - 1.0 / z) / (inverse[k] - inverse[k + 1]), 0.0, 1.0)
     return k + (w > u)
@@ -202,7 +203,7 @@ def image_layers(bank: Bank, layers: list[Layer], speed: int, phase: int, rng: n
         shows_dark = ~shows_dots & (u < hides[rows, cols])
         r, c = rows[shows_dots], cols[shows_dots]
         z = layer.depth[r, c]
-        out[:, r, c] = bank_response(bank, speed, phase, z, bank_levels(bank, z, rng.uniform()), r, c)
+        out[:, r, c] = bank_response(bank, speed, phase, z, bank_levels(bank.depths, z, rng.uniform()), r, c)
         out[:, rows[shows_dark], cols[shows_dark]] = background[:, rows[shows_dark], cols[shows_dark]]
     return out
 
@@ -217,7 +218,8 @@ def fill_from_bank(bank: Bank, depth: np.ndarray, speed: int, phase: int,
     rows, cols = np.nonzero(depth > 0)
     if rows.size:
         z = depth[rows, cols].astype(np.float64)
-        out[:, rows, cols] = bank_response(bank, speed, phase, z, bank_levels(bank, z, rng.uniform()), rows, cols)
+        level = bank_levels(bank.depths, z, rng.uniform())
+        out[:, rows, cols] = bank_response(bank, speed, phase, z, level, rows, cols)
     return out
 
 

@@ -35,15 +35,35 @@ def test_torch_psf_without_diffraction_is_the_scaled_mask():
 
 
 def _small_problem():
+    """Two walls' sharp frames and a batch of two layouts (a far wall with a near square, and
+    the square alone) in a 20 x 20 window with room for the parallax and half a PSF."""
+    from optisim.design.layouts import Window, layout_stack
+    from optisim.factory.compose import Layer
+
     rng = np.random.default_rng(0)
     grid, sub, size = 6, 3, 11
-    depths = [0.8, 1.6]
+    depths = np.array([0.8, 1.6])
     model = diff.PSFModel.build(CAMERA, depths, size, grid * sub)
-    sharp = torch.from_numpy(rng.uniform(0.0, 1.0, (2, 3, 20, 20)) ** 8)  # dots: K depths x T frames
-    levels = torch.from_numpy(rng.integers(-1, 2, (2, 20, 20)))
-    target = torch.where(levels >= 0, torch.tensor(depths, dtype=torch.float64)[levels.clamp_min(0)], 0.0)[:, None]
+    window = Window(y=6, x=9, height=20, width=20, room_y=0, room_x=3, margin=6)
+    frame = (32, 38)
+    sharp = torch.from_numpy(rng.uniform(0.0, 1.0, (2, 3, 32, 38)) ** 8)  # dots: K depths x T frames
+    square = np.zeros(frame, bool)
+    square[12:24, 14:26] = True
+    wall = Layer(np.ones(frame, bool), np.full(frame, 1.5))  # between the two depths: a parallax shift
+    near = Layer(square, np.full(frame, 0.8))
+    stack = layout_stack([[wall, near], [near]], frame, window, depths, (40.0, 0.0), rng)
     logits = torch.from_numpy(rng.normal(0, 1, (grid, grid)))
-    return model, sharp, levels, target, logits, sub
+    return model, sharp, stack, window, logits, sub
+
+
+def _frames(z, model, sharp, stack, window, sub, config):
+    from optisim.design.layouts import image_layouts
+
+    mask = torch.sigmoid(z).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
+    psfs = diff.psf(mask, model)
+    m = window.margin
+    walls = diff.wall_event_frames(mask, model, sharp, config, 1, psfs)[:, m:-m, m:-m]
+    return image_layouts(walls, psfs, stack, window, 2, 1)
 
 
 def assert_gradients_agree(loss, logits, eps, rel, floor):
@@ -87,17 +107,16 @@ def test_the_psf_model_moves_whole_to_a_device(diffraction):
 
 
 def test_gradients_of_the_image_formation_agree_with_finite_differences():
-    """Mask logits -> PSF -> coded frames -> expected counts -> composed frame, float64 throughout."""
+    """Mask logits -> PSF -> coded walls -> expected counts and blurred coverage -> the
+    layouts' frames, float64 throughout."""
     from optisim.events import EmulatorConfig
 
-    model, sharp, levels, _, logits, sub = _small_problem()
+    model, sharp, stack, window, logits, sub = _small_problem()
     readout = torch.from_numpy(np.random.default_rng(1).normal(0, 1, (2, 1, 20, 20)))
     config = EmulatorConfig.preset("default")
 
     def loss(z: torch.Tensor) -> torch.Tensor:
-        mask = torch.sigmoid(z).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
-        frame = diff.compose(diff.wall_event_frames(mask, model, sharp, config), levels)
-        return (frame * readout).sum()
+        return (_frames(z, model, sharp, stack, window, sub, config) * readout).sum()
 
     assert_gradients_agree(loss, logits, eps=1e-6, rel=1e-6, floor=1e-3)
 
@@ -111,14 +130,13 @@ def test_gradients_through_the_network_to_the_depth_loss_agree_with_finite_diffe
 
     monkeypatch.setattr(torch.Tensor, "float", lambda self: self)
     torch.manual_seed(0)
-    model, sharp, levels, target, logits, sub = _small_problem()
+    model, sharp, stack, window, logits, sub = _small_problem()
     net = DepthNet(ModelConfig(widths=(4, 8))).double()
     config = EmulatorConfig.preset("default")
+    target = stack.depth[:, None].double()
 
     def loss(z: torch.Tensor) -> torch.Tensor:
-        mask = torch.sigmoid(z).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
-        walls = diff.wall_event_frames(mask, model, sharp, config)
-        return diff.masked_l1(net(diff.compose(walls, levels)).double(), target)
+        return diff.masked_l1(net(_frames(z, model, sharp, stack, window, sub, config)).double(), target)
 
     assert_gradients_agree(loss, logits, eps=1e-6, rel=1e-4, floor=1e-4)
 
