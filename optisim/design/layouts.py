@@ -121,10 +121,11 @@ def to_device(stack: LayerStack, device: torch.device) -> LayerStack:
     return LayerStack(**{f.name: getattr(stack, f.name).to(device) for f in dataclasses.fields(stack)})
 
 
-def blurred_coverage(coverage: torch.Tensor, psfs: torch.Tensor, supersample: int) -> torch.Tensor:
-    """(N, h, w) masks (0 or 1 per pixel) each blurred by its PSF (N, s, s) on ``supersample``
-    x ``supersample`` sub-pixels (the walls' pitch) and averaged back to pixels: the share of
-    each pixel's light that comes from inside the mask, as :func:`~optisim.factory.compose.blurred`."""
+def blurred_coverage(coverage: torch.Tensor, psfs: torch.Tensor, level: torch.Tensor, supersample: int) -> torch.Tensor:
+    """(N, h, w) masks (0 or 1 per pixel), mask i blurred by PSF ``level[i]`` of ``psfs`` (K,
+    s, s) on ``supersample`` x ``supersample`` sub-pixels (the walls' pitch) and averaged back
+    to pixels: the share of each pixel's light that comes from inside the mask, as
+    :func:`~optisim.factory.compose.blurred`."""
     from scipy.fft import next_fast_len
 
     k = supersample
@@ -132,7 +133,8 @@ def blurred_coverage(coverage: torch.Tensor, psfs: torch.Tensor, supersample: in
     n, h, w = fine.shape
     s = psfs.shape[-1]
     ph, pw = next_fast_len(h + s - 1, real=True), next_fast_len(w + s - 1, real=True)
-    full = torch.fft.irfft2(torch.fft.rfft2(fine, s=(ph, pw)) * torch.fft.rfft2(psfs, s=(ph, pw)), s=(ph, pw))
+    kernels = torch.fft.rfft2(psfs, s=(ph, pw))[level]  # one transform per depth, not per mask
+    full = torch.fft.irfft2(torch.fft.rfft2(fine, s=(ph, pw)) * kernels, s=(ph, pw))
     r = s // 2
     same = full[:, r:r + h, r:r + w]
     return F.avg_pool2d(same[:, None], k)[:, 0].clamp(0.0, 1.0)
@@ -145,7 +147,7 @@ def image_layouts(walls: torch.Tensor, psfs: torch.Tensor, stack: LayerStack, wi
     at the walls' sub-pixel pitch, both through the mask; back to front, a pixel keeps
     ``1 - hides`` of what lies behind a layer and adds ``lit`` of the layer's dots."""
     m = window.margin
-    coverage = blurred_coverage(torch.cat([stack.hides, stack.lit]), psfs[torch.cat([stack.level, stack.level])],
+    coverage = blurred_coverage(torch.cat([stack.hides, stack.lit]), psfs, torch.cat([stack.level, stack.level]),
                                 supersample)[:, m:m + window.height, m:m + window.width]
     coverage = coverage.to(walls.dtype)
     hides, lit = coverage[:len(stack.level)], coverage[len(stack.level):]
