@@ -309,11 +309,11 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         x = int(rng.integers(margin + room[1], width - cw - margin - room[1] + 1))
         window = Window(y, x, ch, cw, *room, margin)
         wy, wx = window.walls
-        sharp = frames[phase][..., k * (wy.start - margin):k * (wy.stop + margin),
-                              k * (wx.start - margin):k * (wx.stop + margin)]
+        region = frames[phase][..., k * (wy.start - margin):k * (wy.stop + margin),
+                               k * (wx.start - margin):k * (wx.stop + margin)]
         psfs = diff.psf(mask, model)
-        walls = diff.wall_event_frames(mask, model, sharp, emulator, k, psfs).float()[:, margin:-margin,
-                                                                                    margin:-margin]
+        walls = diff.wall_event_frames(mask, model, region, emulator, k, psfs).float()[:, margin:-margin,
+                                                                                     margin:-margin]
         stack = None
         while stack is None or not bool((stack.depth > 0).any()):  # nothing in the window teaches nothing
             layouts = [draw_layers(rng, height, width, recipe.layout) for _ in range(count)]
