@@ -27,7 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..factory.compose import Layer, bank_levels, shadow, visible_depth
+from ..factory.compose import Layer, bank_levels, nearest_level, shadow, visible_depth
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +103,7 @@ def layout_stack(layouts: list[list[Layer]], frame: tuple[int, int], window: Win
             r = np.clip(np.rint(rows - parallax[1] * shift).astype(np.int64) - wy.start, 0, eh - 1)
             c = np.clip(np.rint(cols - parallax[0] * shift).astype(np.int64) - wx.start, 0, ew - 1)
             owner.append(b)
-            level.append(int(np.argmin(np.abs(1.0 / depths - 1.0 / layer.key_depth))))
+            level.append(nearest_level(depths, layer))
             hides.append(layer.mask[cy, cx])
             lit.append((layer.mask & ~shadow(layer, layers[i + 1:], parallax))[cy, cx])
             gather.append((k * eh + r) * ew + c)

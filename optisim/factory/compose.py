@@ -184,9 +184,14 @@ def bank_response(bank: Bank, speed: int, phase: int, z: np.ndarray, level: np.n
     return np.moveaxis(frames[level, :, r, c], -1, 0)
 
 
+def nearest_level(depths: np.ndarray, layer: Layer) -> int:
+    """The index of the bank depth nearest the layer (in 1/Z): whose PSF blurs its coverage."""
+    return int(np.argmin(np.abs(1.0 / depths - 1.0 / layer.key_depth)))
+
+
 def layer_psf(bank: Bank, layer: Layer) -> np.ndarray:
     """The PSF of the bank depth nearest the layer (in 1/Z)."""
-    return bank.psfs[int(np.argmin(np.abs(1.0 / bank.depths - 1.0 / layer.key_depth)))]
+    return bank.psfs[nearest_level(bank.depths, layer)]
 
 
 def image_layers(bank: Bank, layers: list[Layer], speed: int, phase: int, rng: np.random.Generator) -> np.ndarray:
