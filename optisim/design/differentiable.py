@@ -193,21 +193,29 @@ def expected_counts(frames: torch.Tensor, config: EmulatorConfig) -> torch.Tenso
     return change.sum(dim=0) / threshold
 
 
-def coded_frames(sharp: torch.Tensor, psfs: torch.Tensor, open_fraction: torch.Tensor) -> torch.Tensor:
-    """Sharp frames (K, T, H, W) of walls at K depths, each convolved with its depth's PSF
-    (K, s, s) and scaled by the open fraction: the factory's coded image, by FFT."""
+def same_convolution(images: torch.Tensor, psfs: torch.Tensor, which: torch.Tensor | None = None) -> torch.Tensor:
+    """Images convolved with PSFs (K, s, s), cropped to the images ('same'), by FFT: image
+    i of (N, H, W) with PSF ``which[i]``, or, without ``which``, images (K, ..., H, W) of
+    depth k each with PSF k. One transform per PSF, not per image."""
     from scipy.fft import next_fast_len
 
-    k, t, h, w = sharp.shape
+    h, w = images.shape[-2:]
     s = psfs.shape[-1]
     # any length from h + s - 1 on gives the linear convolution; one of small primes is
     # a quarter faster than, say, 410 = 2 x 5 x 41
-    ph, pw = next_fast_len(h + s - 1, real=True), next_fast_len(w + s - 1, real=True)
-    spectrum = torch.fft.rfft2(sharp.to(psfs.dtype), s=(ph, pw))
-    kernel = torch.fft.rfft2(psfs, s=(ph, pw))[:, None]
-    full = torch.fft.irfft2(spectrum * kernel, s=(ph, pw))
+    shape = (next_fast_len(h + s - 1, real=True), next_fast_len(w + s - 1, real=True))
+    kernels = torch.fft.rfft2(psfs, s=shape)
+    kernels = kernels[which] if which is not None else kernels.reshape(
+        kernels.shape[:1] + (1,) * (images.ndim - 3) + kernels.shape[1:])
+    full = torch.fft.irfft2(torch.fft.rfft2(images.to(psfs.dtype), s=shape) * kernels, s=shape)
     r = s // 2
-    return (full[..., r:r + h, r:r + w] * open_fraction).clamp_min(0.0)
+    return full[..., r:r + h, r:r + w]
+
+
+def coded_frames(sharp: torch.Tensor, psfs: torch.Tensor, open_fraction: torch.Tensor) -> torch.Tensor:
+    """Sharp frames (K, T, H, W) of walls at K depths, each convolved with its depth's PSF
+    (K, s, s) and scaled by the open fraction: the factory's coded image."""
+    return (same_convolution(sharp, psfs) * open_fraction).clamp_min(0.0)
 
 
 def coded_walls(mask: torch.Tensor, model: PSFModel, sharp: torch.Tensor, supersample: int = 1,

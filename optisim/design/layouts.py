@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from ..factory.compose import Layer, bank_levels, nearest_level, shadow, visible_depth
+from .differentiable import same_convolution
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,17 +127,9 @@ def blurred_coverage(coverage: torch.Tensor, psfs: torch.Tensor, level: torch.Te
     s, s) on ``supersample`` x ``supersample`` sub-pixels (the walls' pitch) and averaged back
     to pixels: the share of each pixel's light that comes from inside the mask, as
     :func:`~optisim.factory.compose.blurred`."""
-    from scipy.fft import next_fast_len
-
     k = supersample
     fine = coverage.to(psfs.dtype).repeat_interleave(k, -2).repeat_interleave(k, -1)
-    n, h, w = fine.shape
-    s = psfs.shape[-1]
-    ph, pw = next_fast_len(h + s - 1, real=True), next_fast_len(w + s - 1, real=True)
-    kernels = torch.fft.rfft2(psfs, s=(ph, pw))[level]  # one transform per depth, not per mask
-    full = torch.fft.irfft2(torch.fft.rfft2(fine, s=(ph, pw)) * kernels, s=(ph, pw))
-    r = s // 2
-    same = full[:, r:r + h, r:r + w]
+    same = same_convolution(fine, psfs, level)
     return F.avg_pool2d(same[:, None], k)[:, 0].clamp(0.0, 1.0)
 
 

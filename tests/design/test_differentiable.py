@@ -204,3 +204,19 @@ def test_coded_walls_are_formed_as_the_bank_forms_them():
                       for f in sharp[0]])
     assert np.isclose(whole.sum(), bank.sum(), rtol=1e-3)  # the same light ...
     assert np.abs(whole - bank).max() > 0.05 * bank.max()  # ... spread over a wider footprint
+
+
+def test_same_convolution_is_scipys_linear_convolution_cropped_to_the_image():
+    from scipy.signal import convolve2d
+
+    rng = np.random.default_rng(3)
+    images, psfs = rng.random((3, 2, 23, 31)), rng.random((3, 9, 9))  # odd sides, not of small primes
+    by_depth = diff.same_convolution(torch.from_numpy(images), torch.from_numpy(psfs)).numpy()
+    which = np.array([2, 0, 2, 1])
+    singles = rng.random((4, 23, 31))
+    by_index = diff.same_convolution(torch.from_numpy(singles), torch.from_numpy(psfs), torch.from_numpy(which)).numpy()
+    for k in range(3):
+        for t in range(2):
+            assert np.allclose(by_depth[k, t], convolve2d(images[k, t], psfs[k], mode="same"), atol=1e-10)
+    for i, k in enumerate(which):
+        assert np.allclose(by_index[i], convolve2d(singles[i], psfs[k], mode="same"), atol=1e-10)
