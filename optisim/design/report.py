@@ -210,11 +210,10 @@ def sample_sweep(results: list[dict], scene: str | None = None) -> list[float] |
 
 def separation(results: list[dict], scene: str | None = None) -> dict[float, dict]:
     """Per focus distance, the intervals and paired comparisons of its configurations'
-    learned errors on the box (or on ``scene``), the training variance pooled over them:
+    learned errors on the box (or on ``scene``), the training variance as :func:`~.stats.seed_variances`:
     ``{"intervals": {aperture: Interval}, "ranks": {aperture: rank}, "comparisons": [...],
     "sentence": str}``."""
-    from .stats import (common_samples, compare_all, interval, method_sentence, pooled_seed_variance, ranks,
-                        separation_sentence)
+    from .stats import common_samples, compare_all, interval, method_sentence, ranks, seed_variances, separation_sentence
 
     out = {}
     where = "" if scene is None else f" on {scene}"
@@ -230,12 +229,12 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
         if sweep is not None and len(sweep) != keep.size:
             raise ValueError(f"Z_f = {focus:g} m{where}: {len(sweep)} sweep distances for {keep.size} samples")
         sweep = None if sweep is None else np.asarray(sweep, dtype=np.float64)[keep]
-        pooled = pooled_seed_variance(errors)
-        comparisons = compare_all(errors, pooled, sweep)
-        out[focus] = {"intervals": {name: interval(e, pooled, sweep) for name, e in errors.items()},
+        variances = seed_variances(errors)
+        comparisons = compare_all(errors, variances, sweep)
+        out[focus] = {"intervals": {name: interval(e, variances[name], sweep) for name, e in errors.items()},
                       "ranks": ranks(errors, comparisons), "comparisons": comparisons,
                       "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)
-                      + " " + method_sentence(pooled, len(errors), sweep is not None)}
+                      + " " + method_sentence(variances, len(errors), sweep is not None)}
     return out
 
 

@@ -19,7 +19,12 @@ So the seed effects are pooled over every configuration of the comparison, relat
 each configuration's mean (training noise grows with the error), and split as in a
 two-way layout of configurations x seeds: the seeds' mean over configurations (the shared
 part, ``seeds - 1`` degrees of freedom) and the residual (the mask's own part,
-``(configurations - 1) x (seeds - 1)``). The samples' part comes from the seed-averaged
+``(configurations - 1) x (seeds - 1)``). From :data:`OWN_SEEDS` seeds on, and with three
+configurations or more, each configuration's own part is estimated from its own seeds
+instead (:func:`seed_variances`): training reacts to some masks far more than to others
+(on the medium clutter set, a seed moved the open disc's L1 by 16 % of its own and the W's
+by 5 %), and a pooled own part then widens the steady masks' intervals and narrows the
+unsteady ones' below their coverage. The samples' part comes from the seed-averaged
 errors (for a pair, of their differences) per sample. The interval is Student's t with
 Welch-Satterthwaite degrees of freedom on the sum of the parts (random effects; Searle,
 Casella & McCulloch 1992). Where the samples are a systematic sweep (the box at every
@@ -109,6 +114,37 @@ def pooled_seed_variance(errors: dict[str, np.ndarray] | list[np.ndarray]) -> Se
                         float((own**2).sum() / own_dof) if own_dof else 0.0, own_dof)
 
 
+#: From this many seeds on, a configuration's own seed effect is estimated from its own seeds
+#: (their variance then has 7 degrees of freedom or more, t = 2.36 at 7), not pooled.
+OWN_SEEDS = 8
+
+
+def seed_variances(errors: dict[str, np.ndarray]) -> dict[str, SeedVariance]:
+    """Each configuration's seed variance: the shared part pooled over all of them, the own
+    part pooled too (:func:`pooled_seed_variance`) or, from :data:`OWN_SEEDS` seeds on with
+    three configurations or more, estimated from each one's own seeds.
+
+    A configuration's residuals ``own[i, s]`` (its relative seed effects less their mean over
+    the configurations) have expectation ``(seeds - 1) (v_i (1 - 2/C) + sum_j v_j / C^2)``
+    for own variances ``v_j``: summed, they give ``sum_j v_j``, and each ``v_i`` follows
+    (Grubbs's estimator of heteroscedastic variances in a two-way layout), with ``seeds - 1``
+    degrees of freedom. With two configurations the residuals of the one are those of the
+    other, negated: nothing tells them apart.
+    """
+    pooled = pooled_seed_variance(errors)
+    names = list(errors)
+    means = np.stack([per_seed(errors[n]) for n in names]) if names else np.zeros((0, 0))
+    configurations, seeds = means.shape
+    if seeds < OWN_SEEDS or configurations < 3:
+        return {name: pooled for name in names}
+    relative = means / np.maximum(means.mean(axis=1, keepdims=True), 1e-12) - 1
+    own = relative - relative.mean(axis=0)
+    q = (own**2).sum(axis=1) / (seeds - 1)
+    total = q.sum() * configurations / (configurations - 1)
+    each = np.maximum((q - total / configurations**2) / (1 - 2 / configurations), 0.0)
+    return {name: dataclasses.replace(pooled, own=float(v), own_dof=seeds - 1) for name, v in zip(names, each)}
+
+
 def _t_interval(mean: float, terms: list[tuple[float, int]]) -> Interval:
     """mean +- t * sqrt(sum of the variance terms), Welch-Satterthwaite degrees of freedom."""
     terms = [(v, d) for v, d in terms if v > 0]  # a term is non-zero only where its dof are
@@ -157,15 +193,19 @@ def interval(errors: np.ndarray, seed_variance: SeedVariance, sweep: np.ndarray 
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray, seed_variance: SeedVariance,
-                      sweep: np.ndarray | None = None) -> Interval:
+                      sweep: np.ndarray | None = None, seed_variance_b: SeedVariance | None = None) -> Interval:
     """Mean of ``a - b`` (same seeds, same samples) and its 95 % paired interval: the shared
-    seed effect cancels but for the two means' difference; both own effects remain."""
+    seed effect cancels but for the two means' difference; both own effects remain, from
+    one pooled estimate or, given ``seed_variance_b`` (``b``'s), from each one's own."""
     a, b = (np.atleast_2d(np.asarray(x, dtype=np.float64)) for x in (a, b))
     if a.shape != b.shape:
         raise ValueError(f"paired errors need the same seeds and samples, got {a.shape} and {b.shape}")
     ma, mb, seeds, sv = float(a.mean()), float(b.mean()), a.shape[0], seed_variance
-    return _t_interval(ma - mb, [(sv.shared * (ma - mb) ** 2 / seeds, sv.shared_dof),
-                                 (sv.own * (ma**2 + mb**2) / seeds, sv.own_dof),
+    if seed_variance_b is None:  # one estimate of both: its degrees of freedom once
+        own = [(sv.own * (ma**2 + mb**2) / seeds, sv.own_dof)]
+    else:  # two independent estimates: Welch-Satterthwaite combines them
+        own = [(sv.own * ma**2 / seeds, sv.own_dof), (seed_variance_b.own * mb**2 / seeds, seed_variance_b.own_dof)]
+    return _t_interval(ma - mb, [(sv.shared * (ma - mb) ** 2 / seeds, sv.shared_dof), *own,
                                  _sample_term(a - b, sweep)])
 
 
@@ -182,12 +222,16 @@ class Comparison:
         return self.difference.excludes_zero()
 
 
-def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | None = None,
+def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | dict[str, SeedVariance] | None = None,
                 sweep: np.ndarray | None = None) -> list[Comparison]:
-    """Every pair of configurations, in the order given (seed variance pooled over all of them
-    unless given; ``sweep`` as in :func:`interval`)."""
-    sv = pooled_seed_variance(errors) if seed_variance is None else seed_variance
-    return [Comparison(a, b, paired_difference(errors[a], errors[b], sv, sweep))
+    """Every pair of configurations, in the order given: ``seed_variance`` one for all, one
+    per configuration, or (None) :func:`seed_variances`; ``sweep`` as in :func:`interval`."""
+    sv = seed_variances(errors) if seed_variance is None else seed_variance
+    if isinstance(sv, SeedVariance):
+        return [Comparison(a, b, paired_difference(errors[a], errors[b], sv, sweep))
+                for a, b in itertools.combinations(errors, 2)]
+    own_each = len(set(sv.values())) > 1  # each configuration's own estimate, not one pooled
+    return [Comparison(a, b, paired_difference(errors[a], errors[b], sv[a], sweep, sv[b] if own_each else None))
             for a, b in itertools.combinations(errors, 2)]
 
 
@@ -207,10 +251,13 @@ def ranks(errors: dict[str, np.ndarray], comparisons: list[Comparison]) -> dict[
 FEW_DOF = 3
 
 
-def method_sentence(seed_variance: SeedVariance, configurations: int, sweep: bool = False) -> str:
-    """How the intervals were made, in words (and what they leave out); ``sweep``: the
-    samples are a systematic sweep of distances."""
-    sv = seed_variance
+def method_sentence(seed_variance: SeedVariance | dict[str, SeedVariance], configurations: int,
+                    sweep: bool = False) -> str:
+    """How the intervals were made, in words (and what they leave out): ``seed_variance``
+    one for all or :func:`seed_variances`' per configuration; ``sweep``: the samples are a
+    systematic sweep of distances."""
+    each = seed_variance if isinstance(seed_variance, dict) else {}
+    sv = next(iter(each.values()), SeedVariance(0.0, 0, 0.0, 0)) if isinstance(seed_variance, dict) else seed_variance
     samples = (" The samples are a sweep of distances, so their part is the successive-difference estimator "
                "along it (systematic sampling), not their spread." if sweep else "")
     if sv.shared_dof == 0:
@@ -220,6 +267,13 @@ def method_sentence(seed_variance: SeedVariance, configurations: int, sweep: boo
             f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
             f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
             f"({sv.own_dof}).")
+    if len(set(each.values())) > 1:
+        low, high = (min(each, key=lambda n: each[n].own), max(each, key=lambda n: each[n].own))
+        text = (f"Intervals: Student's t over seeds and samples: a seed moves every mask's L1 by "
+                f"{100 * math.sqrt(sv.shared):.0f} % (pooled over {configurations} configurations, "
+                f"{sv.shared_dof} degree(s) of freedom) and each mask's own, estimated from its own "
+                f"{sv.own_dof + 1} seeds, by {100 * math.sqrt(each[low].own):.0f} % ({low}) to "
+                f"{100 * math.sqrt(each[high].own):.0f} % ({high}).")
     if sv.shared_dof < FEW_DOF and sv.shared > 0:
         text += (f" With {sv.shared_dof + 1} seeds the shared part's t is {sps.t.ppf(0.975, sv.shared_dof):.1f}, "
                  "so a single interval is wide; the paired differences, where that part cancels, are the test "

@@ -229,3 +229,75 @@ def test_the_box_sweep_comes_from_the_recipe_and_random_scenes_have_none():
               "learned": {"errors_m": [[0.1] * 42], "scenes": {"clutter_eval": {"errors_m": [[0.2] * 32]}}}}
     learned = with_sweeps(cached, medium)["learned"]
     assert learned["sample_distances_m"] == box and learned["scenes"]["clutter_eval"]["sample_distances_m"] is None
+
+
+def heteroscedastic(rng, means, own_sd, seeds=10, samples=32, shared_sd=0.05, sample_sd=0.3, noise_sd=0.05):
+    """As :func:`simulated`, but training reacts to each mask by its own amount (``own_sd``
+    per configuration): the open disc's seeds spread three times the W's on clutter."""
+    shared = rng.normal(0, shared_sd, (seeds, 1))
+    difficulty = 1 + rng.normal(0, sample_sd, (1, samples))
+    return {name: mean * (1 + shared + rng.normal(0, own_sd[name], (seeds, 1))) * difficulty
+            * (1 + rng.normal(0, noise_sd, (seeds, samples))) for name, mean in means.items()}
+
+
+OWN_SD = {"steady": 0.04, "w": 0.05, "levin": 0.06, "zhou": 0.1, "open": 0.16}
+
+
+def test_each_masks_own_seed_variance_is_estimated_without_bias():
+    # spreads where an estimate is rarely below zero (it is clipped there, which raises its mean)
+    own_sd = {"w": 0.05, "levin": 0.06, "zhou2": 0.08, "zhou": 0.1, "open": 0.16}
+    rng = np.random.default_rng(11)
+    means = {name: 0.15 for name in own_sd}
+    estimates = {name: [] for name in own_sd}
+    for _ in range(1000):  # seeds' effects alone: no scene noise adds to a seed's mean
+        for name, sv in stats.seed_variances(heteroscedastic(rng, means, own_sd, samples=4, noise_sd=0.0)).items():
+            estimates[name].append(sv.own)
+            assert sv.own_dof == 9
+    for name, sd in own_sd.items():
+        # 1000 draws of a 9-dof variance: the mean within about 3 standard errors
+        assert np.mean(estimates[name]) == pytest.approx(sd**2, rel=0.12), name
+
+
+def test_a_steady_and_an_unsteady_mask_both_get_intervals_that_cover():
+    rng = np.random.default_rng(12)
+    means = {name: 0.1 + 0.02 * k for k, name in enumerate(OWN_SD)}
+    covered = {"own": {n: 0 for n in OWN_SD}, "pooled": {n: 0 for n in OWN_SD}}
+    width = {"own": [], "pooled": []}
+    draws = 400
+    for _ in range(draws):
+        errors = heteroscedastic(rng, means, OWN_SD, sample_sd=0.15)  # the seeds' part matters most
+        for how, variances in (("own", stats.seed_variances(errors)),
+                               ("pooled", dict.fromkeys(errors, stats.pooled_seed_variance(errors)))):
+            for name, e in errors.items():
+                iv = stats.interval(e, variances[name])
+                covered[how][name] += iv.low <= means[name] <= iv.high
+                if name == "steady":
+                    width[how].append(iv.high - iv.low)
+    own = {n: c / draws for n, c in covered["own"].items()}
+    assert all(0.89 <= c <= 0.995 for c in own.values()), own
+    assert covered["pooled"]["open"] / draws < 0.88  # the pooled own part under-covers the unsteady mask ...
+    assert np.mean(width["own"]) < 0.9 * np.mean(width["pooled"])  # ... and widens the steady one's
+
+
+def test_equal_masks_of_unequal_steadiness_are_rarely_called_different():
+    rng = np.random.default_rng(13)
+    means = {name: 0.15 for name in OWN_SD}
+    separated = total = 0
+    for _ in range(300):
+        comparisons = stats.compare_all(heteroscedastic(rng, means, OWN_SD))
+        separated += sum(c.separated for c in comparisons)
+        total += len(comparisons)
+    assert separated / total <= 0.07
+
+
+def test_few_seeds_or_two_masks_pool_the_own_part_and_the_report_says_how():
+    rng = np.random.default_rng(14)
+    means = {name: 0.15 for name in OWN_SD}
+    few = heteroscedastic(rng, means, OWN_SD, seeds=stats.OWN_SEEDS - 1)
+    assert set(stats.seed_variances(few).values()) == {stats.pooled_seed_variance(few)}
+    two = {name: e for name, e in heteroscedastic(rng, means, OWN_SD).items() if name in ("w", "open")}
+    assert set(stats.seed_variances(two).values()) == {stats.pooled_seed_variance(two)}
+    many = stats.seed_variances(heteroscedastic(rng, means, OWN_SD, seeds=20))
+    sentence = stats.method_sentence(many, len(many))
+    assert "estimated from its own 20 seeds" in sentence and "(open)" in sentence
+    assert "pooled over 5 configurations" in sentence
