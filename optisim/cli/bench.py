@@ -72,6 +72,7 @@ def run_apertures(args: argparse.Namespace) -> int:
     from ..apertures import export_stl, load_aperture
     from ..design.report import best_sentence, best_rows, summary_rows, write_report
     from ..design.run import LEARNED_SENSORS, run_benchmark, uncached
+    from ..design.stats import OWN_SEEDS
     from ..errors import OptisimError
     from ..factory.executors import make_executor
     from ..io import check_resumable_folder, mark_output_folder
@@ -110,7 +111,8 @@ def run_apertures(args: argparse.Namespace) -> int:
              f"{len(results) - computed} from the cache. Criteria from analytic PSFs at the camera's "
              f"{settings.camera.sensor.pixel_pitch * 1e6:.3g} um pitch; learned error on "
              f"{LEARNED_SENSORS[settings.learned_sensor]}: the mean over seeds and benchmark samples of each "
-             "sample's L1, with a 95 % interval over both (the seeds' effects pooled over the configurations). "
+             "sample's L1, with a 95 % interval over both (the seeds' shared effect pooled over the "
+             f"configurations; from {OWN_SEEDS} seeds on, each one's own from its own seeds). "
              "The ranking is the box benchmark's; each further scene has its own L1, interval and rank."]
     paths = write_report(results, args.out, notes=notes)
     rows = summary_rows(results)
