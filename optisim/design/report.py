@@ -213,7 +213,8 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
     learned errors on the box (or on ``scene``), the training variance as :func:`~.stats.seed_variances`:
     ``{"intervals": {aperture: Interval}, "ranks": {aperture: rank}, "comparisons": [...],
     "sentence": str}``."""
-    from .stats import common_samples, compare_all, interval, method_sentence, ranks, seed_variances, separation_sentence
+    from .stats import (common_samples, compare_all, interval, method_sentence, ranks, seed_variances,
+                        separation_sentence)
 
     out = {}
     where = "" if scene is None else f" on {scene}"

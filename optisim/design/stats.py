@@ -22,8 +22,8 @@ part, ``seeds - 1`` degrees of freedom) and the residual (the mask's own part,
 ``(configurations - 1) x (seeds - 1)``). From :data:`OWN_SEEDS` seeds on, and with three
 configurations or more, each configuration's own part is estimated from its own seeds
 instead (:func:`seed_variances`): training reacts to some masks far more than to others
-(on the medium clutter set, a seed moved the open disc's L1 by 16 % of its own and the W's
-by 5 %), and a pooled own part then widens the steady masks' intervals and narrows the
+(on the medium clutter set, a seed moved the open disc's L1 by 19 % of its own and the W's
+by 3 %), and a pooled own part then widens the steady masks' intervals and narrows the
 unsteady ones' below their coverage. The samples' part comes from the seed-averaged
 errors (for a pair, of their differences) per sample. The interval is Student's t with
 Welch-Satterthwaite degrees of freedom on the sum of the parts (random effects; Searle,
@@ -227,9 +227,7 @@ def compare_all(errors: dict[str, np.ndarray], seed_variance: SeedVariance | dic
     """Every pair of configurations, in the order given: ``seed_variance`` one for all, one
     per configuration, or (None) :func:`seed_variances`; ``sweep`` as in :func:`interval`."""
     sv = seed_variances(errors) if seed_variance is None else seed_variance
-    if isinstance(sv, SeedVariance):
-        return [Comparison(a, b, paired_difference(errors[a], errors[b], sv, sweep))
-                for a, b in itertools.combinations(errors, 2)]
+    sv = dict.fromkeys(errors, sv) if isinstance(sv, SeedVariance) else sv
     own_each = len(set(sv.values())) > 1  # each configuration's own estimate, not one pooled
     return [Comparison(a, b, paired_difference(errors[a], errors[b], sv[a], sweep, sv[b] if own_each else None))
             for a, b in itertools.combinations(errors, 2)]
@@ -256,17 +254,13 @@ def method_sentence(seed_variance: SeedVariance | dict[str, SeedVariance], confi
     """How the intervals were made, in words (and what they leave out): ``seed_variance``
     one for all or :func:`seed_variances`' per configuration; ``sweep``: the samples are a
     systematic sweep of distances."""
-    each = seed_variance if isinstance(seed_variance, dict) else {}
-    sv = next(iter(each.values()), SeedVariance(0.0, 0, 0.0, 0)) if isinstance(seed_variance, dict) else seed_variance
+    each = seed_variance if isinstance(seed_variance, dict) else {"": seed_variance}
+    sv = next(iter(each.values()), SeedVariance(0.0, 0, 0.0, 0))  # the shared part is every one's
     samples = (" The samples are a sweep of distances, so their part is the successive-difference estimator "
                "along it (systematic sampling), not their spread." if sweep else "")
     if sv.shared_dof == 0:
         return ("One training seed: the intervals hold the samples' variance only, not the training's; "
                 "run more seeds (--seeds) for intervals that do." + samples)
-    text = (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
-            f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
-            f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
-            f"({sv.own_dof}).")
     if len(set(each.values())) > 1:
         low, high = (min(each, key=lambda n: each[n].own), max(each, key=lambda n: each[n].own))
         text = (f"Intervals: Student's t over seeds and samples: a seed moves every mask's L1 by "
@@ -274,6 +268,11 @@ def method_sentence(seed_variance: SeedVariance | dict[str, SeedVariance], confi
                 f"{sv.shared_dof} degree(s) of freedom) and each mask's own, estimated from its own "
                 f"{sv.own_dof + 1} seeds, by {100 * math.sqrt(each[low].own):.0f} % ({low}) to "
                 f"{100 * math.sqrt(each[high].own):.0f} % ({high}).")
+    else:
+        text = (f"Intervals: Student's t over seeds and samples, the seeds' effects pooled over {configurations} "
+                f"configuration(s): a seed moves every mask's L1 by {100 * math.sqrt(sv.shared):.0f} % "
+                f"({sv.shared_dof} degree(s) of freedom) and each mask's own by {100 * math.sqrt(sv.own):.0f} % "
+                f"({sv.own_dof}).")
     if sv.shared_dof < FEW_DOF and sv.shared > 0:
         text += (f" With {sv.shared_dof + 1} seeds the shared part's t is {sps.t.ppf(0.975, sv.shared_dof):.1f}, "
                  "so a single interval is wide; the paired differences, where that part cancels, are the test "
