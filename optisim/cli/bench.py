@@ -35,6 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--seeds", type=int, default=None,
                    help="training seeds per configuration, for the 95 %% intervals and paired tests "
                         "(default: 3; 2 with --quick, --medium and --tiny)")
+    a.add_argument("--scene-samples", type=checks.integer(1), default=None, metavar="N",
+                   help="scenes in each further set (clutter, edges; default: their recipes' 32 and 24): a larger "
+                        "set holds the smaller one and narrows the intervals the scenes' spread makes; the "
+                        "networks trained are taken up")
     a.add_argument("--executor", choices=["local", "ray"], default="local")
     a.add_argument("--address", default=None, help="Ray cluster address")
     a.add_argument("--camera", type=Path, default=None,
@@ -94,6 +98,12 @@ def run_apertures(args: argparse.Namespace) -> int:
         if args.seeds < 1:
             raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
         settings = dataclasses.replace(settings, seeds=args.seeds)
+    if args.scene_samples is not None:
+        if not settings.scenes:
+            raise OptisimError("--scene-samples: these settings evaluate no further scene (use --medium or the "
+                               "full settings)")
+        checks.check_limit("samples", args.scene_samples, args.allow_large, f"--scene-samples {args.scene_samples}")
+        settings = settings.with_scene_samples(args.scene_samples)
     if args.camera is not None:
         from ..config import CameraConfig, from_dict, load_toml
 

@@ -230,11 +230,13 @@ def separation(results: list[dict], scene: str | None = None) -> dict[float, dic
         if sweep is not None and len(sweep) != keep.size:
             raise ValueError(f"Z_f = {focus:g} m{where}: {len(sweep)} sweep distances for {keep.size} samples")
         sweep = None if sweep is None else np.asarray(sweep, dtype=np.float64)[keep]
+        seeds = next(iter(errors.values())).shape[0] if errors else 0
         variances = seed_variances(errors)
         comparisons = compare_all(errors, variances, sweep)
         out[focus] = {"intervals": {name: interval(e, variances[name], sweep) for name, e in errors.items()},
                       "ranks": ranks(errors, comparisons), "comparisons": comparisons,
-                      "sentence": f"At Z_f = {focus:g} m{where}: " + separation_sentence(comparisons)
+                      "sentence": f"At Z_f = {focus:g} m{where} ({keep.size} samples x "
+                                  f"{seeds} seeds): " + separation_sentence(comparisons)
                       + " " + method_sentence(variances, len(errors), sweep is not None)}
     return out
 

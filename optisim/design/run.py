@@ -114,6 +114,12 @@ class BenchSettings:
         samples = load_recipe(self.train_recipe, list(self.train_sets)).samples
         return self.seeds * samples * load_train_config(self.train_config, list(self.train_config_sets)).epochs
 
+    def with_scene_samples(self, samples: int) -> BenchSettings:
+        """Every further scene set with ``samples`` scenes (``--scene-samples``). Scene i is
+        seeded by its index alone, so a larger set holds the smaller one and adds new scenes."""
+        return dataclasses.replace(self, scenes=tuple(
+            dataclasses.replace(s, sets=(*s.sets, f"samples={samples}")) for s in self.scenes))
+
     @classmethod
     def quick(cls) -> BenchSettings:
         """A CPU-sized run: 18 configurations in about 15 minutes on 2 cores (README)."""

@@ -66,7 +66,7 @@ def test_report_holds_every_configuration(bench):
     assert {r["aperture"] for r in results} == {"w", "vee"}
     assert all(r["learned"]["by_object_distance"] for r in results)
     assert all(np.asarray(r["learned"]["errors_m"]).shape == (2, 2) for r in results)  # seeds x samples
-    assert "At Z_f = 0.5 m:" in md and ("Separated at 95 %" in md or "Cannot be separated" in md)
+    assert "At Z_f = 0.5 m (2 samples x 2 seeds):" in md and ("Separated at 95 %" in md or "Cannot be separated" in md)
     assert "the seeds' effects pooled over 2 configuration(s)" in md
     # results.json holds the report's intervals, the box's and each scene's
     by_key = {(r["aperture"], r["focus_distance"]): r["learned"] for r in results}
@@ -80,7 +80,7 @@ def test_report_holds_every_configuration(bench):
         low, high = (float(v) for v in row["clutter_eval_l1_interval_cm"].strip("[]").split(","))
         assert low <= float(row["clutter_eval_l1_cm"]) <= high and int(row["clutter_eval_rank"]) >= 1
     assert all(np.asarray(r["learned"]["scenes"]["clutter_eval"]["errors_m"]).shape == (2, 2) for r in results)
-    assert "At Z_f = 0.75 m on clutter_eval:" in md
+    assert "At Z_f = 0.75 m on clutter_eval (2 samples x 2 seeds):" in md
     # the winner went straight to a printable STL
     import trimesh
 
@@ -286,6 +286,34 @@ def test_a_rerun_with_another_scene_reuses_the_trained_networks(bench, monkeypat
 
 
 @pytest.mark.slow
+def test_a_larger_scene_set_holds_the_smaller_one_and_reuses_the_networks(bench, cli, monkeypatch, tmp_path):
+    """--scene-samples grows the further sets: the first scenes are the cached set's own
+    (seeded by their index), the new ones are new scenes, and no network trains again."""
+    from optisim.factory.dataset import EventDepthDataset
+    import optisim.train.loop as loop
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    calls = []
+    real = loop.train_model
+    monkeypatch.setattr(loop, "train_model", lambda *a, **k: calls.append(k.get("resume")) or real(*a, **k))
+    result = cli("bench", "apertures", "--apertures", "w", "--focus", "0.5", "--out", out, "--tiny",
+                 "--workers", "1", "--scene-samples", "3")  # in this process, where the patch applies
+    assert result.code == 0, result.err
+    assert calls == [True, True]  # both seeds taken up, none trained again
+    work = out / "configs" / "w_zf0.50"
+    small, large = sorted(work.glob("scene_clutter_eval-*"), key=lambda p: len(EventDepthDataset(p)))
+    a, b = EventDepthDataset(small), EventDepthDataset(large)
+    assert (len(a), len(b)) == (2, 3)
+    for i in range(2):
+        assert np.array_equal(a[i]["depth"], b[i]["depth"])
+        assert np.array_equal(a[i]["event_frame"], b[i]["event_frame"])
+    assert not any(np.array_equal(b[2]["depth"], b[i]["depth"]) for i in range(2))
+    (row,) = json.loads((out / "results.json").read_text())
+    assert np.asarray(row["learned"]["scenes"]["clutter_eval"]["errors_m"]).shape == (2, 3)
+
+
+@pytest.mark.slow
 def test_a_cached_rerun_recomputes_nothing(bench, cli, monkeypatch, tmp_path):
     out = tmp_path / "again"
     shutil.copytree(bench[0], out)  # the rerun rewrites the report: leave the module's alone
@@ -344,6 +372,12 @@ def test_bad_bench_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("bench", "apertures", "--focus", "0.01", "--out", tmp_path / "r"), "focus")
     assert_one_line_error(cli("bench", "apertures", "--focus", "near", "--out", tmp_path / "r"), "--focus")
     assert_one_line_error(cli("bench", "apertures", "--seeds", "0", "--out", tmp_path / "r"), "--seeds")
+    assert_one_line_error(cli("bench", "apertures", "--scene-samples", "0", "--out", tmp_path / "r"),
+                          "--scene-samples")
+    assert_one_line_error(cli("bench", "apertures", "--quick", "--scene-samples", "64", "--out", tmp_path / "r"),
+                          "no further scene")
+    assert_one_line_error(cli("bench", "apertures", "--medium", "--scene-samples", "30000", "--out",
+                              tmp_path / "r"), "--allow-large")
     assert not (tmp_path / "r").exists()
 
 
