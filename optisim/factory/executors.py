@@ -15,6 +15,8 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import sys
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -73,11 +75,15 @@ class LocalExecutor:
     signal sent to this process alone reaches them too.
     """
 
-    def __init__(self, workers: int = 1, retries: int = 2) -> None:
+    def __init__(self, workers: int = 1, retries: int = 2, interrupt_grace_s: float = 20.0) -> None:
         if workers < 1:
             raise OptisimError(f"--workers {workers}: must be at least 1")
         self.workers = workers
         self.retries = retries
+        # how long an interrupted worker has to stop and remove its partial files before it is
+        # killed: one inside a native call may never see the interrupt (the next build removes
+        # what a killed one leaves)
+        self.interrupt_grace_s = interrupt_grace_s
         self._pool: cf.ProcessPoolExecutor | None = None
 
     def __enter__(self) -> LocalExecutor:
@@ -87,15 +93,32 @@ class LocalExecutor:
         self.close(interrupt=exc_type is not None)
 
     def close(self, interrupt: bool = False) -> None:
-        """Stop the workers: after their current tasks, or at once with ``interrupt``."""
-        if self._pool is None:
+        """Stop the workers: after their current tasks, or at once with ``interrupt``, killing
+        those still running ``interrupt_grace_s`` later."""
+        pool, self._pool = self._pool, None
+        if pool is None:
             return
-        if interrupt:
-            for process in list(getattr(self._pool, "_processes", {}).values()):
-                with contextlib.suppress(OSError):
-                    os.kill(process.pid, signal.SIGINT)
-        self._pool.shutdown(wait=True, cancel_futures=True)
-        self._pool = None
+        if not interrupt:
+            pool.shutdown(wait=True, cancel_futures=True)
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        manager = getattr(pool, "_executor_manager_thread", None)
+        for process in processes:
+            with contextlib.suppress(OSError):
+                os.kill(process.pid, signal.SIGINT)
+        pool.shutdown(wait=False, cancel_futures=True)  # idle workers get their sentinel and exit
+        deadline = time.monotonic() + self.interrupt_grace_s
+        for process in processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+        stuck = [process for process in processes if process.is_alive()]
+        for process in stuck:
+            process.kill()
+            process.join()
+        if stuck:
+            # an idle worker waits for the pool's last task to end before it exits: killed too
+            print(f"workers still running {self.interrupt_grace_s:g} s after the interrupt: killed", file=sys.stderr)
+        if manager is not None:
+            manager.join()  # with every worker gone it returns at once
 
     def _get_pool(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:

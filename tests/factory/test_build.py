@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -291,6 +293,55 @@ def test_pool_reports_a_crashing_task_after_the_others_finish():
         with pytest.raises(TaskFailed, match="1 of 3 tasks failed"):
             executor.run(_maybe_crash, [(0,), (1,), (2,)], lambda i, r: done.append(r))
     assert sorted(done) == [0, 2]
+
+
+def _sleep_and_tell(folder, seconds, deaf):
+    """Sleep in a worker, deaf to Ctrl-C if ``deaf`` (as one inside a native call is), once
+    its pid is in ``folder``."""
+    if deaf:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    (pathlib.Path(folder) / str(os.getpid())).write_text("deaf" if deaf else "")
+    time.sleep(seconds)
+
+
+def _interrupted_close(tmp_path, deaf: list[bool], grace: float) -> tuple[float, list[int]]:
+    """Ctrl-C once every worker runs ``_sleep_and_tell``: the seconds from it to the pool's
+    close, and the workers' pids."""
+    interrupted = []
+
+    def interrupt():
+        while len(list(tmp_path.iterdir())) < len(deaf):
+            time.sleep(0.05)
+        interrupted.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        with LocalExecutor(len(deaf), interrupt_grace_s=grace) as executor:
+            executor.run(_sleep_and_tell, [(str(tmp_path), 600, d) for d in deaf])
+    return time.monotonic() - interrupted[0], [int(p.name) for p in tmp_path.iterdir()]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)  # a close that waits for the deaf task fails, not hangs
+def test_an_interrupt_kills_a_worker_that_does_not_stop_within_the_grace(tmp_path, capfd):
+    took, pids = _interrupted_close(tmp_path, [True, False], grace=2.0)
+    assert took < 30, took  # not the 600 s the deaf task sleeps
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)  # killed or stopped, and reaped
+    assert "workers still running 2 s after the interrupt: killed" in capfd.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)  # a close that waits for the deaf task fails, not hangs
+def test_workers_that_stop_at_an_interrupt_do_not_wait_for_the_grace(tmp_path, capfd):
+    took, pids = _interrupted_close(tmp_path, [False, False], grace=120.0)
+    assert took < 60, took
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert "killed" not in capfd.readouterr().err
 
 
 def _blas_threads(_):
