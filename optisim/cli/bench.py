@@ -35,10 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--seeds", type=int, default=None,
                    help="training seeds per configuration, for the 95 %% intervals and paired tests "
                         "(default: 3; 2 with --quick, --medium and --tiny)")
-    a.add_argument("--scene-samples", type=checks.integer(1), default=None, metavar="N",
-                   help="scenes in each further set (clutter, edges; default: their recipes' 32 and 24): a larger "
-                        "set holds the smaller one and narrows the intervals the scenes' spread makes; the "
-                        "networks trained are taken up")
+    add_scene_samples(a)
     a.add_argument("--executor", choices=["local", "ray"], default="local")
     a.add_argument("--address", default=None, help="Ray cluster address")
     a.add_argument("--camera", type=Path, default=None,
@@ -51,6 +48,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="export the best-ranked aperture as an STL for printing")
     checks.add_allow_large(a)
     a.set_defaults(func=run_apertures)
+
+
+def add_scene_samples(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scene-samples", type=checks.integer(1), default=None, metavar="N",
+                   help="scenes in each further set of the benchmark (clutter, edges; default: their recipes' 32 "
+                        "and 24): a larger set holds the smaller one and narrows the intervals the scenes' spread "
+                        "makes; the networks trained are taken up")
+
+
+def with_scene_samples(settings, args: argparse.Namespace):
+    """``settings`` with --scene-samples scenes in each further set (as they are without it)."""
+    from ..errors import OptisimError
+
+    if args.scene_samples is None:
+        return settings
+    if not settings.scenes:
+        raise OptisimError("--scene-samples: these settings evaluate no further scene (use the medium or the "
+                           "full settings)")
+    checks.check_limit("samples", args.scene_samples, args.allow_large, f"--scene-samples {args.scene_samples}")
+    return settings.with_scene_samples(args.scene_samples)
 
 
 def bench_settings(args: argparse.Namespace):
@@ -98,12 +115,7 @@ def run_apertures(args: argparse.Namespace) -> int:
         if args.seeds < 1:
             raise OptisimError(f"--seeds {args.seeds}: at least one training seed is needed")
         settings = dataclasses.replace(settings, seeds=args.seeds)
-    if args.scene_samples is not None:
-        if not settings.scenes:
-            raise OptisimError("--scene-samples: these settings evaluate no further scene (use --medium or the "
-                               "full settings)")
-        checks.check_limit("samples", args.scene_samples, args.allow_large, f"--scene-samples {args.scene_samples}")
-        settings = settings.with_scene_samples(args.scene_samples)
+    settings = with_scene_samples(settings, args)
     if args.camera is not None:
         from ..config import CameraConfig, from_dict, load_toml
 

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from . import _checks as checks
+from .bench import add_scene_samples, with_scene_samples
 
 ORDER = 75
 
@@ -70,6 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "CPU budget, tells no mask apart) or medium (tells masks apart: about 46 min on 2 cores, "
                         "11 with the --bench-out of an earlier --medium run)")
     a.add_argument("--seeds", type=int, default=None, help="training seeds of the benchmark (its settings' default)")
+    add_scene_samples(a)
     a.add_argument("--bench-out", type=Path, default=None,
                    help="benchmark directory (default OUT/benchmark); an earlier 'bench apertures --quick' (or --medium) "
                         "directory with the same settings reuses its six masks' results")
@@ -176,6 +178,7 @@ def benchmark_settings(args: argparse.Namespace):
 
     bench = BenchSettings.tiny() if args.tiny else getattr(BenchSettings, args.bench)()
     bench = dataclasses.replace(bench, learned_sensor=args.sensor, camera=design_camera(args))
+    bench = with_scene_samples(bench, args)
     return bench if args.seeds is None else dataclasses.replace(bench, seeds=args.seeds)
 
 

@@ -330,7 +330,24 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
                           "--starts", "--init random")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "16", "--steps", "2000"),
                           "--starts", "32000")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--scene-samples", "64"),
+                          "--scene-samples", "no further scene")  # --bench quick has none
     assert not (tmp_path / "d").exists()
+
+
+def test_the_design_benchmark_takes_the_scene_samples_of_bench_apertures():
+    from optisim.cli import build_parser
+    from optisim.cli.design import benchmark_settings
+    from optisim.factory.recipe import load_recipe
+
+    args = build_parser().parse_args(["design", "aperture", "--out", "d", "--bench", "medium", "--scene-samples", "96"])
+    scenes = benchmark_settings(args).scenes
+    assert [s.recipe for s in scenes] == ["clutter_eval", "edges_eval"]
+    for scene in scenes:
+        own = load_recipe(scene.recipe)
+        grown = load_recipe(scene.recipe, list(scene.sets))
+        assert own.samples != 96 and grown.samples == 96
+        assert grown.seed == own.seed and grown.scenes == own.scenes  # the same scenes, more of them
 
 
 def test_the_verdict_needs_ten_percent_and_separate_intervals():
