@@ -42,6 +42,13 @@ def _init_worker() -> None:
     single_threaded_blas().__enter__()  # for those loaded already, for the worker's life
 
 
+def _init_pool_worker() -> None:
+    _init_worker()
+    # a job started in the background by a script ignores SIGINT, and its workers inherit
+    # that: they must still hear the interrupt their parent passes on when it is stopped
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def single_threaded_blas():
     """One BLAS / OpenMP thread while the context lasts: a threaded matrix product sums
     in an order that depends on its thread count, and the last bits of a PSF then move
@@ -123,7 +130,7 @@ class LocalExecutor:
     def _get_pool(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
             context = multiprocessing.get_context("spawn")
-            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
+            self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_pool_worker)
         return self._pool
 
     def run(self, fn: Callable, tasks: Sequence[tuple], on_done: OnDone = None) -> list:

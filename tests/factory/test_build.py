@@ -148,7 +148,8 @@ def test_ctrl_c_stops_a_pool_build_and_leaves_no_partial_file(reference, tmp_pat
     for s in TINY + ["samples=200"]:
         cmd += ["--set", s]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "TQDM_DISABLE": "1"})
+                            env={**os.environ, "TQDM_DISABLE": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "shard-00001.h5").exists():
         time.sleep(0.01)
@@ -304,10 +305,19 @@ def _sleep_and_tell(folder, seconds, deaf):
     time.sleep(seconds)
 
 
-def _interrupted_close(tmp_path, deaf: list[bool], grace: float) -> tuple[float, list[int]]:
+def _interrupted_close(tmp_path, deaf: list[bool], grace: float, started_ignoring_sigint: bool = False
+                       ) -> tuple[float, list[int]]:
     """Ctrl-C once every worker runs ``_sleep_and_tell``: the seconds from it to the pool's
-    close, and the workers' pids."""
+    close, and the workers' pids. ``started_ignoring_sigint``: the workers start as a
+    background job's do, with SIGINT ignored."""
     interrupted = []
+    # this process hears Ctrl-C whoever started it (a suite run in the background ignores it)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN if started_ignoring_sigint else signal.default_int_handler)
+    executor = LocalExecutor(len(deaf), interrupt_grace_s=grace)
+    pool = executor._get_pool()
+    for future in [pool.submit(time.sleep, 0.5) for _ in deaf]:  # every worker starts now, with that handler
+        future.result()
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def interrupt():
         while len(list(tmp_path.iterdir())) < len(deaf):
@@ -316,9 +326,12 @@ def _interrupted_close(tmp_path, deaf: list[bool], grace: float) -> tuple[float,
         os.kill(os.getpid(), signal.SIGINT)
 
     threading.Thread(target=interrupt, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        with LocalExecutor(len(deaf), interrupt_grace_s=grace) as executor:
-            executor.run(_sleep_and_tell, [(str(tmp_path), 600, d) for d in deaf])
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with executor:
+                executor.run(_sleep_and_tell, [(str(tmp_path), 600, d) for d in deaf])
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return time.monotonic() - interrupted[0], [int(p.name) for p in tmp_path.iterdir()]
 
 
@@ -335,8 +348,10 @@ def test_an_interrupt_kills_a_worker_that_does_not_stop_within_the_grace(tmp_pat
 
 @pytest.mark.slow
 @pytest.mark.timeout(180)  # a close that waits for the deaf task fails, not hangs
-def test_workers_that_stop_at_an_interrupt_do_not_wait_for_the_grace(tmp_path, capfd):
-    took, pids = _interrupted_close(tmp_path, [False, False], grace=120.0)
+@pytest.mark.parametrize("started_ignoring_sigint", [False, True])
+def test_workers_that_stop_at_an_interrupt_do_not_wait_for_the_grace(tmp_path, capfd, started_ignoring_sigint):
+    took, pids = _interrupted_close(tmp_path, [False, False], grace=120.0,
+                                    started_ignoring_sigint=started_ignoring_sigint)
     assert took < 60, took
     for pid in pids:
         with pytest.raises(ProcessLookupError):
