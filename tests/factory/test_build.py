@@ -311,7 +311,8 @@ def _interrupted_close(tmp_path, deaf: list[bool], grace: float, started_ignorin
     close, and the workers' pids. ``started_ignoring_sigint``: the workers start as a
     background job's do, with SIGINT ignored."""
     interrupted = []
-    # this process hears Ctrl-C whoever started it (a suite run in the background ignores it)
+    # the workers inherit this handler when they start; then this process hears Ctrl-C,
+    # whoever started the suite (a run in the background ignores it)
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN if started_ignoring_sigint else signal.default_int_handler)
     executor = LocalExecutor(len(deaf), interrupt_grace_s=grace)
     pool = executor._get_pool()
