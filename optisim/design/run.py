@@ -23,6 +23,7 @@ stages inside a configuration run in that worker).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import shutil
@@ -318,7 +319,6 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
     from ..factory.executors import LocalExecutor
     from ..factory.recipe import load_recipe
     from ..train.config import load_train_config
-    from ..train.evaluate import evaluate
 
     common = learned_overrides(settings, aperture_source, focus)
     quiet = {"progress": progress, "log": (print if progress else lambda s: None)}
@@ -344,13 +344,13 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
         runs.append(run.name)
         # an evaluation's folder names its set and its run, so those of other settings are kept;
         # figures for the first seed only: the report shows one
-        metrics = evaluate(run, box, work / f"eval_{box.name}_{run.name}", plots=seed == 0, progress=progress)
+        metrics = evaluation(run, box, work / f"eval_{box.name}_{run.name}", plots=seed == 0, progress=progress)
         first = first or metrics
         tables.append(metrics.get("by_object_distance") or [])
         profiles.append(metrics["by_depth"])
         errors.append(_sample_errors(metrics))
         for name, folder in scene_dirs.items():
-            m = evaluate(run, folder, work / f"eval_{folder.name}_{run.name}", plots=False, progress=progress)
+            m = evaluation(run, folder, work / f"eval_{folder.name}_{run.name}", plots=False, progress=progress)
             scene_first.setdefault(name, m)
             scene_errors[name].append(_sample_errors(m))
             scene_profiles[name].append(m["by_depth"])
@@ -363,6 +363,27 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
             "by_object_distance": by_distance, "by_depth": depth_profile(profiles),
             "scenes": {name: {**errors_summary(np.asarray(scene_errors[name], dtype=np.float64), scene_first[name]),
                               "by_depth": depth_profile(scene_profiles[name])} for name in scene_dirs}}
+
+
+#: The figures an evaluation with ``plots`` draws beside its metrics.json.
+EVALUATION_FIGURES = ("error_vs_distance.png", "samples.png")
+
+
+def evaluation(run: Path, data: Path, out: Path, plots: bool, progress: bool) -> dict:
+    """The evaluation of ``run`` on ``data`` in ``out``: the one already there when it was
+    made of the same checkpoint and data (and holds the figures asked for), else a new one."""
+    from ..factory.dataset import manifest_sha256
+    from ..io import sha256_file
+    from ..train.checkpoint import CHECKPOINT
+    from ..train.evaluate import evaluate
+
+    with contextlib.suppress(OptisimError, OSError):  # none there, or unreadable: evaluate afresh
+        metrics = read_json(out / "metrics.json")
+        if (metrics.get("checkpoint_sha256") == sha256_file(run / CHECKPOINT)
+                and metrics.get("manifest_sha256") == manifest_sha256(data)
+                and (not plots or all((out / name).is_file() for name in EVALUATION_FIGURES))):
+            return metrics
+    return evaluate(run, data, out, plots=plots, progress=progress)
 
 
 def depth_profile(per_seed: list[list[dict]]) -> list[dict]:

@@ -19,9 +19,9 @@ from torch.utils.data import DataLoader
 
 from ..errors import OptisimError
 from ..factory.dataset import EventDepthDataset, manifest_sha256, read_manifest, trained_range
-from ..io import ensure_writable_dir, write_json
+from ..io import ensure_writable_dir, sha256_file, write_json
 from ..progress import progress as progress_bar
-from .checkpoint import load_trained_model
+from .checkpoint import CHECKPOINT, load_trained_model
 from .loop import resolve_device
 from .metrics import (BIN_WIDTH, ErrorSums, add_into, bin_table, binned_sums, edge_band_sums, edge_table,
                       valid_pixels)
@@ -124,6 +124,7 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         "run": str(Path(run_dir).resolve()),
         "data": str(dataset.root.resolve()),
         "manifest_sha256": manifest_sha256(dataset.root),
+        "checkpoint_sha256": sha256_file(Path(run_dir) / CHECKPOINT),
         "aperture": dataset.manifest.get("aperture"),
         "focus_distance": dataset.manifest.get("focus_distance"),
         "samples": len(dataset),

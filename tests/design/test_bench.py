@@ -314,6 +314,35 @@ def test_a_larger_scene_set_holds_the_smaller_one_and_reuses_the_networks(bench,
 
 
 @pytest.mark.slow
+def test_a_rerun_takes_up_the_evaluations_of_the_same_checkpoint_and_data(bench, monkeypatch, tmp_path):
+    """An evaluation is kept with the checkpoint's and the data's sha256: a configuration
+    computed again evaluates only what changed."""
+    import importlib
+
+    from optisim.design.run import BenchSettings, learned_error
+
+    ev = importlib.import_module("optisim.train.evaluate")  # the module, not the function the package exports
+
+    out = tmp_path / "again"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    before = learned_error(BenchSettings.tiny(), "w", 0.5, work)
+    calls = []
+    real = ev.evaluate
+    monkeypatch.setattr(ev, "evaluate", lambda run, data, *a, **k: calls.append(data.name) or real(run, data, *a, **k))
+    assert learned_error(BenchSettings.tiny(), "w", 0.5, work)["errors_m"] == before["errors_m"]
+    assert calls == []  # every seed's box and clutter evaluations taken up
+    (stale,) = work.glob("eval_scene_clutter_eval-*_run_seed1-*/metrics.json")
+    stale.write_text(stale.read_text().replace('"checkpoint_sha256": "', '"checkpoint_sha256": "0'))
+    (drawn,) = work.glob("eval_benchmark-*_run_seed0-*/samples.png")
+    drawn.unlink()  # the first seed's box evaluation draws figures: without them it is drawn again
+    again = learned_error(BenchSettings.tiny(), "w", 0.5, work)
+    assert sorted(calls) == sorted([dataset(work, "benchmark").name, dataset(work, "scene_clutter_eval").name])
+    assert again["scenes"]["clutter_eval"]["errors_m"] == before["scenes"]["clutter_eval"]["errors_m"]
+    assert drawn.is_file()
+
+
+@pytest.mark.slow
 def test_a_cached_rerun_recomputes_nothing(bench, cli, monkeypatch, tmp_path):
     out = tmp_path / "again"
     shutil.copytree(bench[0], out)  # the rerun rewrites the report: leave the module's alone
