@@ -365,23 +365,19 @@ def learned_error(settings: BenchSettings, aperture_source: str, focus: float, w
                               "by_depth": depth_profile(scene_profiles[name])} for name in scene_dirs}}
 
 
-#: The figures an evaluation with ``plots`` draws beside its metrics.json.
-EVALUATION_FIGURES = ("error_vs_distance.png", "samples.png")
-
-
 def evaluation(run: Path, data: Path, out: Path, plots: bool, progress: bool) -> dict:
     """The evaluation of ``run`` on ``data`` in ``out``: the one already there when it was
     made of the same checkpoint and data (and holds the figures asked for), else a new one."""
     from ..factory.dataset import manifest_sha256
     from ..io import sha256_file
     from ..train.checkpoint import CHECKPOINT
-    from ..train.evaluate import evaluate
+    from ..train.evaluate import FIGURES, evaluate
 
     with contextlib.suppress(OptisimError, OSError):  # none there, or unreadable: evaluate afresh
         metrics = read_json(out / "metrics.json")
         if (metrics.get("checkpoint_sha256") == sha256_file(run / CHECKPOINT)
                 and metrics.get("manifest_sha256") == manifest_sha256(data)
-                and (not plots or all((out / name).is_file() for name in EVALUATION_FIGURES))):
+                and (not plots or all((out / name).is_file() for name in FIGURES))):
             return metrics
     return evaluate(run, data, out, plots=plots, progress=progress)
 

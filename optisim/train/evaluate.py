@@ -29,6 +29,9 @@ from .plots import plot_error_vs_distance, plot_samples
 
 METRICS_FORMAT = "optisim-metrics/1"
 
+#: The figures ``plots`` draws beside ``metrics.json``: error against distance, and samples.
+FIGURES = ("error_vs_distance.png", "samples.png")
+
 
 def training_range(record: dict[str, Any]) -> tuple[float, float] | None:
     """The depths the run's training layouts span, from its training set's manifest
@@ -153,6 +156,6 @@ def evaluate(run_dir: str | Path, data_dir: str | Path, out_dir: str | Path | No
         ensure_writable_dir(out)
         write_json(out / "metrics.json", metrics)
         if plots:
-            plot_error_vs_distance(metrics, out / "error_vs_distance.png")
-            plot_samples(shown, out / "samples.png", (config.model.min_depth, config.model.max_depth))
+            plot_error_vs_distance(metrics, out / FIGURES[0])
+            plot_samples(shown, out / FIGURES[1], (config.model.min_depth, config.model.max_depth))
     return metrics
