@@ -157,13 +157,15 @@ def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]
     return done
 
 
-#: The name ``io.atomic_path`` gives a shard while it is written (pid, 8 hex digits).
-_SHARD_TEMPORARY = re.compile(r"\.shard-\d{5}\.h5\.tmp-\d+-[0-9a-f]{8}")
+#: The names ``io.atomic_path`` gives a shard while it is written, and the folder's
+#: writability probe while it exists (pid, 8 hex digits).
+_SHARD_TEMPORARY = re.compile(r"\.(shard-\d{5}\.h5|probe)\.tmp-\d+-[0-9a-f]{8}")
 
 
 def _remove_stale_temporaries(out: Path) -> None:
-    """Shards a killed build left half-written, by their exact temporary names only: a
-    hidden file of the user's in the folder is never one of them."""
+    """Shards a killed build left half-written, and its probe if the kill came while it
+    existed, by their exact temporary names only: a hidden file of the user's in the folder
+    is never one of them."""
     for stale in out.iterdir():
         if _SHARD_TEMPORARY.fullmatch(stale.name) and stale.is_file():
             stale.unlink(missing_ok=True)

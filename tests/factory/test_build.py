@@ -126,18 +126,22 @@ def test_killed_build_resumes_to_the_same_manifest(reference, tmp_path):
 
 
 def test_a_build_removes_its_own_stale_temporaries_and_nothing_else(reference, tmp_path):
-    """A killed build leaves ``.shard-NNNNN.h5.tmp-PID-XXXXXXXX``; the next build removes
+    """A killed build leaves ``.shard-NNNNN.h5.tmp-PID-XXXXXXXX`` (and ``.probe.tmp-PID-XXXXXXXX``
+    if the kill came while it probed the folder); the next build removes
     exactly such names, never a hidden file of the user's that merely looks alike."""
     recipe, _, manifest = reference
     out = tmp_path / "ds"
     out.mkdir()
     stale = out / ".shard-00001.h5.tmp-4242-0123abcd"
     stale.write_bytes(b"half a shard")
-    theirs = [out / ".notes", out / ".shard-00000.h5.tmp-mine", out / ".shard-draft.tmp-1-0123abcd"]
+    probe = out / ".probe.tmp-4242-89abcdef"  # the writability probe, killed before its unlink
+    probe.write_bytes(b"optisim")
+    theirs = [out / ".notes", out / ".shard-00000.h5.tmp-mine", out / ".shard-draft.tmp-1-0123abcd",
+              out / ".probe.tmp-mine"]
     for path in theirs:
         path.write_text("the user's")
     assert shard_hashes(build(recipe, out, LocalExecutor(1))) == shard_hashes(manifest)
-    assert not stale.exists()
+    assert not stale.exists() and not probe.exists()
     assert all(path.read_text() == "the user's" for path in theirs)
 
 
