@@ -95,9 +95,10 @@ def error_vs_distance(results: list[dict], out: Path) -> Path | None:
 
 
 def error_by_depth(results: list[dict], out: Path) -> Path | None:
-    """Per scene (the box, then each further one), the learned L1 against true depth for
-    every configuration (mean over seeds), over the share of the scene's pixels at each
-    depth: where a scene's error lies, such as a far wall that holds most pixels."""
+    """Per scene (the box, then each further one), the learned L1 (solid) and the mean
+    signed error (dashed) against true depth for every configuration (means over seeds),
+    over the share of the scene's pixels at each depth: where a scene's error lies, such as
+    a far wall that holds most pixels, and whether it is the networks reading too near."""
     learned = [r for r in results if (r.get("learned") or {}).get("by_depth")]
     if not learned:
         return None
@@ -115,6 +116,8 @@ def error_by_depth(results: list[dict], out: Path) -> Path | None:
             x = [(row["depth_lo_m"] + row["depth_hi_m"]) / 2 for row in profile]
             label = r["aperture"] + (f" (Z_f = {r['focus_distance']:g} m)" if several else "")
             ax.plot(x, [100 * row["l1_m"] for row in profile], "o-", ms=3, color=f"C{k % 10}", label=label)
+            if all("bias_m" in row for row in profile):  # results cached before the bias was kept have none
+                ax.plot(x, [100 * row["bias_m"] for row in profile], "--", lw=1, color=f"C{k % 10}")
             if not shown:  # the same scenes through every mask: one set of bars
                 total = sum(row["pixels"] for row in profile)
                 width = profile[0]["depth_hi_m"] - profile[0]["depth_lo_m"]
@@ -126,10 +129,12 @@ def error_by_depth(results: list[dict], out: Path) -> Path | None:
         share.set_ylabel("pixels (%)", color="0.5", fontsize=8)
         ax.set_title(f"({letter}) {scene or 'box'}", fontsize=10)
         ax.set_xlabel("true depth (m)")
-        ax.set_ylabel("L1 depth error (cm), mean over seeds")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax.set_ylabel("L1 (solid), bias (dashed), cm")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.suptitle("Learned depth error against true depth, over the share of pixels (grey)", fontsize=11)
+    fig.suptitle("Learned depth error against true depth (means over seeds), over the share of pixels (grey)",
+                 fontsize=11)
     fig.tight_layout()
     path = out / "error_by_depth.png"
     _save(fig, path)

@@ -384,11 +384,15 @@ def evaluation(run: Path, data: Path, out: Path, plots: bool, progress: bool) ->
 
 def depth_profile(per_seed: list[list[dict]]) -> list[dict]:
     """Where a scene's error lies: per bin of true depth, its pixels and the L1 over them
-    (pixel-weighted, as the evaluation's ``by_depth``), the mean over seeds and each seed's.
-    The scenes are the same for every seed, so the bins and their pixels are too. On the
-    medium edges set, 71 % of the pixels are the back wall at 2.7 m (README, Results)."""
+    (pixel-weighted, as the evaluation's ``by_depth``), the mean over seeds and each seed's,
+    and the mean signed error (``bias_m``, negative where the networks read too near): an
+    L1 that is all bias is the networks' prior, not their scatter. The scenes are the same
+    for every seed, so the bins and their pixels are too. On the medium edges set, 70 % of
+    the pixels are the back wall at 2.7 m, which every network reads too near (README,
+    Results)."""
     return [{"depth_lo_m": row["depth_lo_m"], "depth_hi_m": row["depth_hi_m"], "pixels": row["pixels"],
              "l1_m": float(np.mean([seed[i]["l1_m"] for seed in per_seed])),
+             "bias_m": float(np.mean([seed[i]["bias_m"] for seed in per_seed])),
              "l1_by_seed_m": [seed[i]["l1_m"] for seed in per_seed]} for i, row in enumerate(per_seed[0])]
 
 

@@ -105,12 +105,20 @@ def test_the_error_by_depth_holds_each_seeds_error(bench):
             evals = [f"eval_{data}_{run}" for run in runs]
             pixels = np.array([row["pixels"] for row in profile], dtype=np.float64)
             assert len(profile) > 1
+            biases = []
             for seed, name in enumerate(evals):
                 metrics = json.loads((folder / name / "metrics.json").read_text())
                 by_seed = np.array([row["l1_by_seed_m"][seed] for row in profile])
                 assert pixels.sum() == metrics["pixels"]
                 assert (by_seed * pixels).sum() / pixels.sum() == pytest.approx(metrics["l1_m"], rel=1e-9)
+                biases.append(metrics["bias_m"])
             assert all(row["l1_m"] == pytest.approx(np.mean(row["l1_by_seed_m"])) for row in profile)
+            # the bins' signed errors give back the seeds' mean bias over the whole scene,
+            # and no bin's mean signed error exceeds its mean absolute one
+            bias = np.array([row["bias_m"] for row in profile])
+            assert (bias * pixels).sum() / pixels.sum() == pytest.approx(np.mean(biases), rel=1e-9, abs=1e-12)
+            assert np.all(np.abs(bias) <= np.array([row["l1_m"] for row in profile]) + 1e-12)
+            assert np.any(bias != 0)
 
 
 def dataset(work: pathlib.Path, stem: str) -> pathlib.Path:
