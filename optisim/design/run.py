@@ -387,7 +387,7 @@ def depth_profile(per_seed: list[list[dict]]) -> list[dict]:
     (pixel-weighted, as the evaluation's ``by_depth``), the mean over seeds and each seed's,
     and the mean signed error (``bias_m``, negative where the networks read too near): an
     L1 that is all bias is the networks' prior, not their scatter. The scenes are the same
-    for every seed, so the bins and their pixels are too. On the medium edges set, 70 % of
+    for every seed, so the bins and their pixels are too. On the medium edges set, 70-71 % of
     the pixels are the back wall at 2.7 m, which every network reads too near (README,
     Results)."""
     return [{"depth_lo_m": row["depth_lo_m"], "depth_hi_m": row["depth_hi_m"], "pixels": row["pixels"],
