@@ -315,14 +315,6 @@ def _interrupted_close(tmp_path, deaf: list[bool], grace: float, started_ignorin
     close, and the workers' pids. ``started_ignoring_sigint``: the workers start as a
     background job's do, with SIGINT ignored."""
     interrupted = []
-    # the workers inherit this handler when they start; then this process hears Ctrl-C,
-    # whoever started the suite (a run in the background ignores it)
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN if started_ignoring_sigint else signal.default_int_handler)
-    executor = LocalExecutor(len(deaf), interrupt_grace_s=grace)
-    pool = executor._get_pool()
-    for future in [pool.submit(time.sleep, 0.5) for _ in deaf]:  # every worker starts now, with that handler
-        future.result()
-    signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def interrupt():
         while len(list(tmp_path.iterdir())) < len(deaf):
@@ -330,12 +322,19 @@ def _interrupted_close(tmp_path, deaf: list[bool], grace: float, started_ignorin
         interrupted.append(time.monotonic())
         os.kill(os.getpid(), signal.SIGINT)
 
-    threading.Thread(target=interrupt, daemon=True).start()
+    # the workers inherit this handler when they start; then this process hears Ctrl-C,
+    # whoever started the suite (a run in the background ignores it)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN if started_ignoring_sigint else signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
-            with executor:
+            with LocalExecutor(len(deaf), interrupt_grace_s=grace) as executor:
+                pool = executor._get_pool()
+                for future in [pool.submit(time.sleep, 0.5) for _ in deaf]:  # every worker starts now
+                    future.result()
+                signal.signal(signal.SIGINT, signal.default_int_handler)
+                threading.Thread(target=interrupt, daemon=True).start()
                 executor.run(_sleep_and_tell, [(str(tmp_path), 600, d) for d in deaf])
-    finally:
+    finally:  # the suite's own handler back, however the pool ended
         signal.signal(signal.SIGINT, previous)
     return time.monotonic() - interrupted[0], [int(p.name) for p in tmp_path.iterdir()]
 
