@@ -44,7 +44,7 @@ def psf_montage(results: list[dict], out: Path, aperture: str, max_columns: int 
     fig, axes = plt.subplots(len(rows), len(columns), figsize=(1.5 * len(columns), 1.6 * len(rows) + 0.5),
                              squeeze=False)
     for i, r in enumerate(rows):
-        psfs = np.load(Path(r["_dir"]) / "psfs.npz")["psfs"]
+        psfs = np.load(r["_psfs"])["psfs"]
         c = psfs.shape[-1] // 2
         half = max(8, int(np.ceil(0.6 * max(r["criteria"]["blur_size_px"]))) + 2)
         for j, k in enumerate(columns):

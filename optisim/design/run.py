@@ -14,9 +14,11 @@ For each configuration, :func:`run_config` computes
    same for every configuration (one recipe, one seed each), so configurations pair
    sample by sample.
 
-Results are cached per configuration in ``OUT/configs/<aperture>_zf<focus>/result.json``
-under the hash of everything they depend on: a rerun computes only what changed, and
-takes up the training runs and datasets already there that still fit.
+Results are cached per configuration in ``OUT/configs/<aperture>_zf<focus>/``, each in
+``result-<hash>.json`` named by the hash of everything it depends on: a rerun computes only
+what changed, takes up the training runs and datasets already there that still fit, and
+leaves the results of other settings (fewer seeds, ``--quick`` after ``--medium``) as they
+were.
 Configurations run in parallel through the factory's executors (one per worker; the
 stages inside a configuration run in that worker).
 """
@@ -35,7 +37,7 @@ import numpy as np
 from .. import __version__
 from ..config import CameraConfig, to_dict
 from ..errors import OptisimError
-from ..io import read_json, stable_hash, write_json
+from ..io import atomic_path, read_json, stable_hash, write_json
 from . import criteria
 
 
@@ -400,14 +402,25 @@ def _sample_errors(metrics: dict) -> list[float]:
     return [np.nan if e is None else e for e in metrics["by_sample_l1_m"]]
 
 
-def cached_result(work: Path, key: str) -> dict | None:
+def cache_files(work: Path, key: str) -> tuple[Path, Path]:
+    """A configuration's result and PSFs under ``key``, in the configuration folder ``work``:
+    the start of the key in their names, as the datasets' and runs' folders, so a run of
+    other settings writes beside them rather than over them."""
+    return work / f"result-{key[:8]}.json", work / f"psfs-{key[:8]}.npz"
+
+
+#: The one result file of a configuration folder before results were named by their key:
+#: taken up where its key matches (with the PSFs beside it), never written.
+FORMER_FILES = ("result.json", "psfs.npz")
+
+
+def cached_result(work: Path, key: str) -> tuple[dict, Path] | None:
     """The result an earlier run left in the configuration folder ``work`` under ``key``,
-    or None where there is none (or it is of other settings)."""
-    cached = work / "result.json"
-    if not cached.is_file():
-        return None
-    result = read_json(cached)
-    return result if result.get("key") == key else None
+    and its PSFs' file; None where there is none."""
+    for result_file, psfs_file in (cache_files(work, key), tuple(work / f for f in FORMER_FILES)):
+        if result_file.is_file() and (result := read_json(result_file)).get("key") == key:
+            return result, psfs_file
+    return None
 
 
 def uncached(settings: BenchSettings, apertures: list[str], focuses: list[float], out_dir: str | Path) -> int:
@@ -433,13 +446,16 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     aperture = load_aperture(aperture_source)
     work = Path(out_dir) / "configs" / config_name(aperture, focus)
     key = config_key(settings, aperture, focus)
-    result = cached_result(work, key)
-    if result is not None:
-        return {**with_sweeps(result, settings), "cached": True, "_dir": str(work)}
+    cached = cached_result(work, key)
+    if cached is not None:
+        result, psfs_file = cached
+        return {**with_sweeps(result, settings), "cached": True, "_dir": str(work), "_psfs": str(psfs_file)}
     work.mkdir(parents=True, exist_ok=True)
+    result_file, psfs_file = cache_files(work, key)
     t_start = t0 = time.perf_counter()
     psfs, crit = psfs_and_criteria(settings, aperture, focus)
-    np.savez_compressed(work / "psfs.npz", psfs=psfs, depths=np.asarray(settings.depths))
+    with atomic_path(psfs_file) as tmp, open(tmp, "wb") as fh:  # a file object: savez adds no suffix
+        np.savez_compressed(fh, psfs=psfs, depths=np.asarray(settings.depths))
     t_criteria = time.perf_counter() - t0
     report = check_printability(aperture)
     result = {
@@ -466,8 +482,8 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
         result["learned"] = learned_error(settings, aperture_source, focus, work, executor, progress)
         result["seconds"]["learned"] = round(time.perf_counter() - t0, 1)
     result["seconds"]["total"] = round(time.perf_counter() - t_start, 1)
-    write_json(work / "result.json", result)
-    return {**with_sweeps(result, settings), "cached": False, "_dir": str(work)}
+    write_json(result_file, result)
+    return {**with_sweeps(result, settings), "cached": False, "_dir": str(work), "_psfs": str(psfs_file)}
 
 
 def sweep_distances(recipe_name: str, sets: tuple[str, ...]) -> tuple[str, list[float] | None]:

@@ -157,8 +157,9 @@ def test_settings_of_another_size_build_beside_the_cached_ones(bench, monkeypatc
 @pytest.mark.slow
 def test_runs_of_other_training_settings_are_kept_beside_the_cached_ones(bench, monkeypatch, tmp_path):
     """Switching training settings in one --out (--quick then --medium then --quick) trains
-    the new settings' networks beside the cached ones and, on the way back, takes the
-    cached ones up unchanged instead of training them again."""
+    the new settings' networks beside the cached ones and writes their result beside the
+    cached one; on the way back the cached result is taken up as it was, its networks
+    neither trained nor evaluated again."""
     import optisim.train.loop as loop
     from optisim.design.run import BenchSettings, run_benchmark
     from optisim.factory.executors import LocalExecutor
@@ -168,6 +169,8 @@ def test_runs_of_other_training_settings_are_kept_beside_the_cached_ones(bench, 
     work = out / "configs" / "w_zf0.50"
     first = sorted(work.glob("run_seed*"))
     stamps = [(p / "checkpoint.safetensors").stat().st_mtime_ns for p in first]
+    (cached,) = work.glob("result-*.json")
+    before = cached.read_bytes()
     calls = []
     real = loop.train_model
     monkeypatch.setattr(loop, "train_model", lambda *a, **k: calls.append(bool(k.get("resume"))) or real(*a, **k))
@@ -177,8 +180,11 @@ def test_runs_of_other_training_settings_are_kept_beside_the_cached_ones(bench, 
         (other,) = run_benchmark(longer, ["w"], [0.5], out, pool, progress=False)
         assert calls == [False, False]  # two seeds trained afresh
         assert sorted(work.glob("run_seed*")) == sorted([*first, *(work / r for r in other["learned"]["runs"])])
+        assert sorted(work.glob("result-*.json")) == sorted([cached, work / f"result-{other['key'][:8]}.json"])
+        assert cached.read_bytes() == before  # the first settings' result stays as it was
         (back,) = run_benchmark(tiny, ["w"], [0.5], out, pool, progress=False)
-    assert calls == [False, False, True, True]  # the first settings' runs taken up
+    assert back["cached"] and calls == [False, False]  # nothing trained, nothing resumed
+    assert back["learned"]["errors_m"] == json.loads(before)["learned"]["errors_m"]
     assert [work / r for r in back["learned"]["runs"]] == first
     assert [(p / "checkpoint.safetensors").stat().st_mtime_ns for p in first] == stamps
 
@@ -365,6 +371,34 @@ def test_a_cached_rerun_recomputes_nothing(bench, cli, monkeypatch, tmp_path):
                  "--workers", "1")  # in this process, where the patches apply
     assert result.code == 0, result.err
     assert "computed 0 of 2 configurations" in result.out
+
+
+@pytest.mark.slow
+def test_a_result_of_the_former_single_file_is_taken_up(bench, cli, monkeypatch, tmp_path):
+    """A folder from before results were named by their key (one ``result.json`` and
+    ``psfs.npz`` per configuration) is read where the key matches, its PSFs drawn, and
+    left as it was."""
+    out = tmp_path / "former"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    ((result, psfs),) = [(r, work / r.name.replace("result-", "psfs-").replace(".json", ".npz"))
+                        for r in work.glob("result-*.json")]
+    result.rename(work / "result.json")
+    psfs.rename(work / "psfs.npz")
+    (out / "psf_montage_w.png").unlink()  # the report draws it again from the former PSFs' file
+    stamp = (work / "result.json").stat().st_mtime_ns
+    import optisim.design.run as run
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a cached configuration was recomputed")
+
+    monkeypatch.setattr(run, "psfs_and_criteria", forbidden)
+    monkeypatch.setattr(run, "learned_error", forbidden)
+    done = cli("bench", "apertures", "--apertures", "w", "--focus", "0.5", "--out", out, "--tiny", "--workers", "1")
+    assert done.code == 0, done.err
+    assert "computed 0 of 1 configurations" in done.out
+    assert (out / "psf_montage_w.png").is_file() and not list(work.glob("result-*.json"))
+    assert (work / "result.json").stat().st_mtime_ns == stamp
 
 
 @pytest.mark.slow
