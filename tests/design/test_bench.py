@@ -381,13 +381,13 @@ def test_a_result_of_the_former_single_file_is_taken_up(bench, cli, monkeypatch,
     out = tmp_path / "former"
     shutil.copytree(bench[0], out)
     work = out / "configs" / "w_zf0.50"
-    ((result, psfs),) = [(r, work / r.name.replace("result-", "psfs-").replace(".json", ".npz"))
-                        for r in work.glob("result-*.json")]
-    result.rename(work / "result.json")
-    psfs.rename(work / "psfs.npz")
+    import optisim.design.run as run
+
+    (found,) = work.glob("result-*.json")
+    for named, former in zip(run.cache_files(work, json.loads(found.read_text())["key"]), ("result.json", "psfs.npz")):
+        named.rename(work / former)
     (out / "psf_montage_w.png").unlink()  # the report draws it again from the former PSFs' file
     stamp = (work / "result.json").stat().st_mtime_ns
-    import optisim.design.run as run
 
     def forbidden(*args, **kwargs):
         raise AssertionError("a cached configuration was recomputed")
