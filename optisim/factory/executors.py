@@ -114,10 +114,7 @@ class LocalExecutor:
             with contextlib.suppress(OSError):
                 os.kill(process.pid, signal.SIGINT)
         pool.shutdown(wait=False, cancel_futures=True)  # idle workers get their sentinel and exit
-        deadline = time.monotonic() + self.interrupt_grace_s
-        for process in processes:
-            process.join(max(0.0, deadline - time.monotonic()))
-        stuck = [process for process in processes if process.is_alive()]
+        stuck = _still_running(processes, time.monotonic() + self.interrupt_grace_s)
         for process in stuck:
             process.kill()
             process.join()
@@ -265,3 +262,19 @@ def make_executor(kind: str = "local", workers: int = 1, address: str | None = N
     if kind == "ray":
         return RayExecutor(address=address, workers=workers, gpus_per_task=gpus_per_task)
     raise OptisimError(f"--executor {kind!r}: expected local or ray")
+
+
+def _still_running(processes: list, deadline: float) -> list:
+    """The processes that have not exited by ``deadline`` (``time.monotonic``). Told by their
+    sentinels, which close at exit whoever reaps the process: the pool's own thread joins
+    them too, and a process it reaped first reads as alive to ``is_alive``."""
+    from multiprocessing.connection import wait
+
+    waiting = {}
+    for process in processes:
+        with contextlib.suppress(ValueError):  # closed: it has exited and been joined
+            waiting[process.sentinel] = process
+    while waiting and (left := deadline - time.monotonic()) > 0:
+        for sentinel in wait(list(waiting), timeout=left):
+            del waiting[sentinel]
+    return list(waiting.values())

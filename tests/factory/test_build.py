@@ -363,6 +363,23 @@ def test_workers_that_stop_at_an_interrupt_do_not_wait_for_the_grace(tmp_path, c
     assert "killed" not in capfd.readouterr().err
 
 
+def test_a_worker_the_pool_reaped_first_is_not_taken_for_a_stuck_one():
+    """The pool's own thread joins its workers while an interrupted close waits for them: a
+    worker it reaped first answers ``is_alive`` with True (its exit status went to the other
+    waiter), and was once killed and reported as stuck. Its sentinel tells that it exited."""
+    import multiprocessing
+
+    from optisim.factory.executors import _still_running
+
+    process = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(0,))
+    process.start()
+    os.waitpid(process.pid, 0)  # reaped by another waiter, as the pool's thread does
+    assert process.is_alive()  # what the close asked before
+    start = time.monotonic()
+    assert _still_running([process], start + 30.0) == []
+    assert time.monotonic() - start < 5.0  # told at once, not after the grace
+
+
 def _blas_threads(_):
     from threadpoolctl import threadpool_info
 
