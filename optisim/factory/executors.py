@@ -13,6 +13,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import sys
@@ -268,13 +269,11 @@ def _still_running(processes: list, deadline: float) -> list:
     """The processes that have not exited by ``deadline`` (``time.monotonic``). Told by their
     sentinels, which close at exit whoever reaps the process: the pool's own thread joins
     them too, and a process it reaped first reads as alive to ``is_alive``."""
-    from multiprocessing.connection import wait
-
     waiting = {}
     for process in processes:
         with contextlib.suppress(ValueError):  # closed: it has exited and been joined
             waiting[process.sentinel] = process
     while waiting and (left := deadline - time.monotonic()) > 0:
-        for sentinel in wait(list(waiting), timeout=left):
+        for sentinel in multiprocessing.connection.wait(list(waiting), timeout=left):
             del waiting[sentinel]
     return list(waiting.values())
