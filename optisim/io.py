@@ -5,7 +5,10 @@ of outputs) or :func:`staged` (the files of one result in a folder that holds mo
 the data is written under a hidden temporary name beside the target and renamed into
 place only when complete, so a crash or a bad input leaves nothing a reader could
 mistake for a result (a run killed outright leaves its temporary folder, which the next
-run into the same place removes). A folder optisim writes carries :data:`MARKER`; only
+run into the same place removes). Where an old result gives way, it is set aside and a
+journal says so until the new one is in place: a run killed outright in those few renames
+is completed or undone by the next command that writes there, and the old result is
+never lost. A folder optisim writes carries :data:`MARKER`; only
 such a folder is ever replaced, so a folder of the user's own is never deleted. Verbs
 check their outputs before any work with :func:`check_output_folder` and
 :func:`check_output_file`.
@@ -136,6 +139,7 @@ def check_output_dir(path: str | Path) -> Path:
     every other verb uses :func:`check_output_folder`.
     """
     path = Path(path)
+    _recover_swaps(path.parent)  # a run killed midway into its folder is settled first
     if path.exists() and not path.is_dir():
         raise OptisimError(f"{path}: exists and is not a directory")
     _check_can_create(path.parent)
@@ -147,6 +151,8 @@ def check_resumable_folder(path: str | Path) -> Path:
     (a cache of finished work): absent, empty, or carrying :data:`MARKER`. Give it the
     marker with :func:`mark_output_folder` before writing."""
     path = Path(path)
+    for folder in (path.parent, path):  # runs killed midway into it or its folder are settled first
+        _recover_swaps(folder)
     if path.exists() and not path.is_dir():
         raise OptisimError(f"{path}: exists and is not a directory; choose another --out")
     if path.is_dir() and any(path.iterdir()) and not is_optisim_output(path):
@@ -159,6 +165,7 @@ def check_output_folder(path: str | Path, *, overwrite: bool = False) -> Path:
     """Fail early, before any work, unless ``path`` can become an output folder written whole
     by :func:`atomic_dir`: it does not exist, is empty, or (with ``overwrite``) carries :data:`MARKER`."""
     path = Path(path)
+    _recover_swaps(path.parent)  # a run killed midway into its folder is settled first
     _check_replaceable(path, overwrite)
     _check_can_create(path.parent)
     return path
@@ -169,6 +176,7 @@ def check_output_file(path: str | Path, *, overwrite: bool = False, suffix: str 
     """Fail early unless ``path`` can be written: a writable folder, and no file there
     unless ``overwrite``; ``suffix`` (e.g. ``".exr"``) is the required extension."""
     path = Path(path)
+    _recover_swaps(path.parent)  # a run killed midway into its folder is settled first
     if suffix is not None and path.suffix.lower() != suffix:
         raise OptisimError(f"{option} {path}: expected a {suffix} file name")
     if path.is_dir():
@@ -207,19 +215,22 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
     """Yield temporary paths to write; rename them all onto ``paths`` on success, or
     none: files that belong together (an image and its depth) are never left mixed,
-    new with old, nor an old one lost because its partner could not be written."""
+    new with old, nor an old one lost because its partner could not be written. Files
+    written together share a folder."""
     paths = [Path(p) for p in paths]
-    with contextlib.ExitStack() as stack:
-        tmps = [stack.enter_context(_unlinked(_temporary_sibling(p))) for p in paths]
-        for p in paths:
-            if p.is_dir():
-                raise OptisimError(f"{p}: is a directory, expected a file path")
-            ensure_writable_dir(p.parent)
-        yield tmps
-        if len(paths) == 1:  # one rename is atomic by itself
-            os.replace(tmps[0], paths[0])
-        else:
-            _swap_together(list(zip(tmps, paths)))
+    for p in paths:
+        if p.is_dir():
+            raise OptisimError(f"{p}: is a directory, expected a file path")
+    if len(paths) > 1:
+        if len({p.parent for p in paths}) > 1:
+            raise ValueError("files written together must share a folder")
+        with staged(paths[0].parent, [p.name for p in paths]) as stage:
+            yield [stage / p.name for p in paths]
+        return
+    with _unlinked(_temporary_sibling(paths[0])) as tmp:
+        ensure_writable_dir(paths[0].parent)
+        yield [tmp]
+        os.replace(tmp, paths[0])  # one rename is atomic by itself
 
 
 @contextlib.contextmanager
@@ -235,6 +246,7 @@ def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
     """
     folder = Path(folder)
     ensure_writable_dir(folder)
+    _recover_swaps(folder)
     _clear_stale_siblings(folder / "staged")
     stage = _temporary_sibling(folder / "staged")
     stage.mkdir()
@@ -258,15 +270,26 @@ def staged(folder: str | Path, names: Sequence[str]) -> Iterator[Path]:
 
 def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
     """Rename every source onto its target (a target without a source is removed), all or
-    none: signals held, the old entries set aside first and put back if a rename fails."""
+    none: signals held, the old entries set aside first and put back if a rename fails.
+
+    The targets share one folder, where a journal of the moves is written first, so that
+    a run killed outright midway (SIGKILL, a power cut) is completed or undone by the next
+    optisim command that writes there (:func:`_recover_swaps`): the old entries are never lost."""
+    if not moves:
+        return
+    folder = moves[0][1].parent
+    if any(target.parent != folder for _, target in moves):
+        raise ValueError("the targets of one swap must share a folder")
+    token = uuid.uuid4().hex[:8]
+    olds = {target: target.with_name(f".{target.name}.old-{os.getpid()}-{token}")
+            for _, target in moves if target.exists() or target.is_symlink()}
+    journal = folder / f".optisim-swap-{socket.gethostname()}-{os.getpid()}-{token}.json"
     with _signals_held():
-        olds: dict[Path, Path] = {}
         placed: list[Path] = []
         try:
-            for _, target in moves:
-                if target.exists() or target.is_symlink():
-                    olds[target] = _temporary_sibling(target)
-                    os.replace(target, olds[target])
+            _write_journal(journal, folder, [(source, target, olds.get(target)) for source, target in moves])
+            for target, old in olds.items():
+                os.replace(target, old)
             for source, target in moves:
                 if source is not None:
                     os.replace(source, target)
@@ -275,10 +298,84 @@ def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
             for target in placed:
                 _remove(target)
             for target, old in olds.items():
-                os.replace(old, target)
+                if old.exists() or old.is_symlink():
+                    os.replace(old, target)
+            for written in (journal, _journal_draft(journal)):
+                written.unlink(missing_ok=True)
             raise
         for old in olds.values():
             _remove(old)
+        journal.unlink(missing_ok=True)
+
+
+#: A swap's journal, ``.optisim-swap-<host>-<pid>-<token>.json`` in the folder of its targets
+#: (``.tmp`` added while it is written): the host and pid say whose it is even half-written.
+_JOURNAL = re.compile(r"\.optisim-swap-(.+)-(\d+)-[0-9a-f]{8}\.json(\.tmp)?")
+
+
+def _write_journal(journal: Path, folder: Path, moves: list[tuple[Path | None, Path, Path | None]]) -> None:
+    """The moves, as names relative to ``folder``, written whole (a rename) before the first one."""
+    def name(path: Path | None) -> str | None:
+        return None if path is None else os.path.relpath(path, folder)
+
+    record = {"moves": [[name(s), name(t), name(o)] for s, t, o in moves]}
+    draft = _journal_draft(journal)
+    draft.write_text(json.dumps(record) + "\n")
+    os.replace(draft, journal)
+
+
+def _journal_draft(journal: Path) -> Path:
+    return journal.with_name(journal.name + ".tmp")
+
+
+def _recover_swaps(folder: Path) -> None:
+    """Settle the swaps into ``folder`` that a run killed outright (no handler runs) left
+    midway, by their journals: with every new entry in place the swap had completed, and
+    the old entries still set aside are removed; otherwise it is undone, the new entries
+    taken out and the old ones put back where they were. Only a journal of this host, by a
+    process that is gone, is acted on; a live writer's and another host's (a shared disk)
+    stay."""
+    try:
+        journals = sorted(p for p in folder.iterdir() if _JOURNAL.fullmatch(p.name))
+    except OSError:
+        return
+    for journal in journals:
+        host, pid, writing = _JOURNAL.fullmatch(journal.name).groups()
+        if host != socket.gethostname() or _running(int(pid)):
+            continue
+        if not writing:  # a journal half-written was killed before its first move
+            try:
+                moves = [tuple(None if n is None else folder / n for n in m)
+                         for m in json.loads(journal.read_text())["moves"]]
+            except (OSError, ValueError, TypeError, KeyError):
+                continue
+            _settle(moves, int(pid), folder)
+        journal.unlink(missing_ok=True)
+
+
+def _settle(moves: list[tuple[Path | None, Path, Path | None]], pid: int, folder: Path) -> None:
+    """Complete or undo one killed swap (see :func:`_recover_swaps`)."""
+    def present(path: Path | None) -> bool:
+        return path is not None and (path.exists() or path.is_symlink())
+
+    complete = all(source is None or (not present(source) and present(target)) for source, target, _ in moves)
+    for source, target, old in moves:
+        if not complete:
+            if source is not None and not present(source) and present(target):
+                _remove(target)  # the killed run's new entry
+            if present(old):
+                os.replace(old, target)
+        elif present(old):
+            _remove(old)
+    for source, _, _ in moves:  # what is left of the temporaries the sources were written in
+        top = None if source is None else folder / Path(os.path.relpath(source, folder)).parts[0]
+        if present(top) and _is_temporary_of(top, pid):
+            _remove(top)
+
+
+def _is_temporary_of(path: Path, pid: int) -> bool:
+    """``path`` is named as :func:`_temporary_sibling` names the temporaries of process ``pid``."""
+    return re.fullmatch(rf"\..+\.tmp-{pid}-[0-9a-f]{{8}}", path.name) is not None
 
 
 def _remove(path: Path) -> None:
@@ -308,6 +405,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
     temporary folder is removed and ``path`` is left as it was.
     """
     path = Path(path)
+    _recover_swaps(path.parent)
     _check_replaceable(path, overwrite)
     ensure_writable_dir(path.parent)
     _clear_stale_siblings(path)
@@ -317,18 +415,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
         mark_output_folder(tmp)
         yield tmp
         _check_replaceable(path, overwrite)  # it may have appeared while we worked
-        with _signals_held():  # the swap completes, or the old folder stays where it was
-            if path.exists():
-                old = _temporary_sibling(path)
-                os.replace(path, old)
-                try:
-                    os.replace(tmp, path)
-                except BaseException:
-                    os.replace(old, path)
-                    raise
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, path)
+        _swap_together([(tmp, path)])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -193,6 +193,24 @@ def test_a_failed_staged_swap_puts_everything_back(tmp_path, monkeypatch):
     assert _tree(out) == before and sorted(p.name for p in out.iterdir()) == [MARKER, "a.txt", "b.txt"]
 
 
+def test_a_journal_that_cannot_be_written_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    """The swap's journal is written before the first rename: a disk full there moves nothing
+    and leaves no draft behind."""
+    out = mark_output_folder(tmp_path / "out")
+    (out / "a.txt").write_text("old a")
+    before = _tree(out)
+    real = Path.write_text
+    def write_text(self, *args, **kwargs):
+        if self.name.startswith(".optisim-swap-"):
+            real(self, "{\"mo")
+            raise OSError(28, "No space left on device")
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(Path, "write_text", write_text)
+    with pytest.raises(OSError, match="No space"), staged(out, ["a.txt"]) as stage:
+        (stage / "a.txt").write_text("new a")
+    assert _tree(out) == before and sorted(p.name for p in out.iterdir()) == [MARKER, "a.txt"]
+
+
 def test_a_stage_never_removes_a_folder_of_the_users(tmp_path):
     out = mark_output_folder(tmp_path / "out")
     (out / "parts").mkdir()
