@@ -29,6 +29,7 @@ import numpy as np
 
 from optisim.events import Events
 from optisim.events.formats import FORMATS, create_events, open_events
+from timing import best_seconds
 
 W, H = 1280, 720
 
@@ -37,15 +38,6 @@ def stream(n: int, span_us: int = 10_000_000, seed: int = 0) -> Events:
     rng = np.random.default_rng(seed)
     return Events(rng.integers(0, W, n).astype(np.uint16), rng.integers(0, H, n).astype(np.uint16),
                   np.sort(rng.integers(0, span_us, n)).astype(np.int64), rng.integers(0, 2, n).astype(np.uint8))
-
-
-def best(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def read_ours(path: Path) -> int:
@@ -89,11 +81,12 @@ def main() -> None:
                 for lo in range(0, len(ev), 1 << 20):
                     sink.append(Events(*(getattr(ev, k)[lo:lo + (1 << 20)] for k in "xytp")))
             assert read_ours(path) == len(ev)
-            ours = len(ev) / best(lambda: read_ours(path), args.repeats) / 1e6
-            faery = (f"{len(ev) / best(lambda: read_faery(path, fmt), args.repeats) / 1e6:11.1f}"
-                     if fmt not in ("dsec", "npz") else f"{'-':>11}")
-            evlib = (f"{len(ev) / best(lambda: read_evlib(path), args.repeats) / 1e6:7.1f}"
-                     if fmt in ("evt3", "dsec") else f"{'-':>7}")
+            def rate(read) -> float:  # M events/s, the first read timed too
+                return len(ev) / best_seconds(read, args.repeats, warm_up=False) / 1e6
+
+            ours = rate(lambda: read_ours(path))
+            faery = f"{rate(lambda: read_faery(path, fmt)):11.1f}" if fmt not in ("dsec", "npz") else f"{'-':>11}"
+            evlib = f"{rate(lambda: read_evlib(path)):7.1f}" if fmt in ("evt3", "dsec") else f"{'-':>7}"
             print(f"{fmt:8} {len(ev):11,} {path.stat().st_size / 1e6:7.1f} {ours:15.1f} {faery} {evlib}")
             if fmt == "evt3":
                 raw = path.with_name("keep.raw")

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from timing import best_seconds
+
 REPO = Path(__file__).resolve().parents[1]
 CASES = [("320x180", 180, 320, "nightsight_small"), ("320x180", 180, 320, "nightsight"),
          ("1280x720", 720, 1280, "nightsight")]
@@ -62,13 +64,7 @@ def network_alone_ms(onnx: Path, height: int, width: int) -> float:
     options.inter_op_num_threads = 1
     session = onnxruntime.InferenceSession(str(onnx), options, providers=["CPUExecutionProvider"])
     x = np.random.default_rng(0).poisson(0.05, (1, 1, height, width)).astype(np.float32)
-    session.run(None, {"event_frame": x})
-    times = []
-    for _ in range(5):
-        start = time.perf_counter()
-        session.run(None, {"event_frame": x})
-        times.append(time.perf_counter() - start)
-    return min(times) * 1e3
+    return best_seconds(lambda: session.run(None, {"event_frame": x}), 5) * 1e3
 
 
 def main() -> None:

@@ -29,20 +29,10 @@ from torch.utils.flop_counter import FlopCounterMode
 from optisim.train.config import load_train_config
 from optisim.train.export import export_model
 from optisim.train.model import DepthNet, count_parameters
+from timing import best_seconds
 
 SIZES = [(180, 320), (360, 640), (720, 1280)]
 REPO = Path(__file__).resolve().parents[1]
-
-
-def best_seconds(fn, repeats: int) -> float:
-    """Best of ``repeats`` timed calls after a warm-up (the least disturbed by other load)."""
-    fn()  # warm-up: allocator, oneDNN primitive caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def matmul_gflops(repeats: int) -> float:
