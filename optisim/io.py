@@ -17,6 +17,7 @@ check their outputs before any work with :func:`check_output_folder` and
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -25,7 +26,7 @@ import shutil
 import signal
 import socket
 import uuid
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -418,6 +419,61 @@ def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
         _swap_together([(tmp, path)])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def held(folder: str | Path, *, waiting: Callable[[str], None] | None = None) -> Iterator[None]:
+    """Hold ``folder`` for this process while it writes there, so that two runs never write
+    one folder at once: a lock file beside it, ``.NAME.lock``, locked with ``flock``, which
+    the system releases however the process ends (a SIGKILL leaves no stale lock), and
+    removed on release. Held by another process: fail with one line that names it, or,
+    given ``waiting``, tell it that line once and wait for the lock."""
+    folder = Path(folder)
+    ensure_writable_dir(folder.parent)
+    lock = folder.with_name(f".{folder.name}.lock")
+    told = False
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                line = f"{folder}: another optisim run ({_lock_owner(fd)}) is writing there"
+                if waiting is None:
+                    raise OptisimError(f"{line}; wait for it to end or choose another --out") from None
+                if not told:
+                    waiting(f"{line}; waiting for it")
+                    told = True
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            if _same_file(fd, lock):  # else its holder removed it as we waited: lock the new one
+                break
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"host": socket.gethostname(), "pid": os.getpid()}).encode())
+        yield
+    finally:
+        lock.unlink(missing_ok=True)  # still held: a waiter finds its lock gone and takes a new one
+        os.close(fd)
+
+
+def _lock_owner(fd: int) -> str:
+    try:
+        owner = json.loads(os.pread(fd, 4096, 0))
+        return f"pid {int(owner['pid'])} on {owner['host']}"
+    except (OSError, ValueError, TypeError, KeyError):
+        return "starting"
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        here, there = os.fstat(fd), os.stat(path)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
 
 
 @contextlib.contextmanager

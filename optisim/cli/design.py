@@ -183,15 +183,9 @@ def benchmark_settings(args: argparse.Namespace):
 
 
 def run_design(args: argparse.Namespace) -> int:
-    import torch
-
     from ..apertures import BUILTIN_APERTURES
-    from ..design.optimise import (check_recipe_window, optimise_starts, sharp_walls, wall_recipe, work_units,
-                                   write_design)
-    from ..design.symmetry import crosses_focus
     from ..errors import OptisimError
-    from ..io import check_resumable_folder, mark_output_folder
-    from ..progress import progress
+    from ..io import check_resumable_folder, held
     from ..train.loop import resolve_device
 
     settings = settings_from(args)
@@ -208,6 +202,21 @@ def run_design(args: argparse.Namespace) -> int:
 
         # the six masks cached there are not trained again; the designed one always is
         check_cost(bench, uncached(bench, list(BUILTIN_APERTURES), [settings.focus], bench_out) + 1, args.allow_large)
+    with held(out):  # a second design into the same --out while this one runs is refused
+        return design_and_bench(args, settings, device, bench, out, bench_out)
+
+
+def design_and_bench(args: argparse.Namespace, settings, device, bench, out: Path, bench_out: Path) -> int:
+    """The design (and its benchmark beside the six, unless --no-bench) of checked options."""
+    import torch
+
+    from ..apertures import BUILTIN_APERTURES
+    from ..design.optimise import (check_recipe_window, optimise_starts, sharp_walls, wall_recipe, work_units,
+                                   write_design)
+    from ..design.symmetry import crosses_focus
+    from ..io import check_resumable_folder, mark_output_folder
+    from ..progress import progress
+
     # every core by default: the walls' FFTs take 1.45x less on 2 than on 1; the thread
     # count fixes the order of the sums, so a design repeats on one machine at one count
     torch.set_num_threads(args.threads)

@@ -29,6 +29,7 @@ import contextlib
 import dataclasses
 import math
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -37,7 +38,7 @@ import numpy as np
 from .. import __version__
 from ..config import CameraConfig, to_dict
 from ..errors import OptisimError
-from ..io import atomic_path, read_json, stable_hash, write_json
+from ..io import atomic_path, held, read_json, stable_hash, write_json
 from . import criteria
 
 
@@ -440,16 +441,28 @@ def run_config(settings: BenchSettings, aperture_source: str, focus: float, out_
     ``executor`` builds the configuration's datasets (this process when None);
     ``progress`` shows every stage's progress bar.
     """
-    from ..apertures import check_printability, load_aperture
-    from .symmetry import tells_front_from_back
+    from ..apertures import load_aperture
 
     aperture = load_aperture(aperture_source)
     work = Path(out_dir) / "configs" / config_name(aperture, focus)
     key = config_key(settings, aperture, focus)
     cached = cached_result(work, key)
-    if cached is not None:
-        result, psfs_file = cached
-        return {**with_sweeps(result, settings), "cached": True, "_dir": str(work), "_psfs": str(psfs_file)}
+    if cached is None:
+        # two runs into one --out (masks side by side) never compute one configuration at
+        # once: the second waits, and takes up what the first wrote
+        with held(work, waiting=lambda line: print(line, file=sys.stderr, flush=True)):
+            cached = cached_result(work, key)
+            if cached is None:
+                return _computed_config(settings, aperture, aperture_source, focus, work, key, executor, progress)
+    result, psfs_file = cached
+    return {**with_sweeps(result, settings), "cached": True, "_dir": str(work), "_psfs": str(psfs_file)}
+
+
+def _computed_config(settings: BenchSettings, aperture, aperture_source: str, focus: float, work: Path, key: str,
+                     executor, progress: bool) -> dict:
+    from ..apertures import check_printability
+    from .symmetry import tells_front_from_back
+
     work.mkdir(parents=True, exist_ok=True)
     result_file, psfs_file = cache_files(work, key)
     t_start = t0 = time.perf_counter()

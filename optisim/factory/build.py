@@ -26,7 +26,7 @@ import numpy as np
 from .. import __version__
 from ..config import to_dict
 from ..errors import OptisimError
-from ..io import atomic_path, check_output_dir, read_json, sha256_file, write_json
+from ..io import atomic_path, check_output_dir, held, read_json, sha256_file, write_json
 from .recipe import Recipe, recipe_hash
 from .shard import ShardData, write_shard
 
@@ -173,10 +173,17 @@ def _remove_stale_temporaries(out: Path) -> None:
 
 def build_dataset(recipe: Recipe, out_dir: str | Path, executor, *, resume: bool = False,
                   progress: bool = True, log: Callable[[str], None] = print) -> dict:
-    """Build (or resume) the dataset of ``recipe`` in ``out_dir``; returns the manifest."""
+    """Build (or resume) the dataset of ``recipe`` in ``out_dir``; returns the manifest. A
+    second build into the same folder while one runs is refused: each would take the
+    other's shards being written for stale ones."""
+    out = check_output_dir(out_dir)
+    with held(out):
+        return _build(recipe, out, executor, resume, progress, log)
+
+
+def _build(recipe: Recipe, out: Path, executor, resume: bool, progress: bool, log: Callable[[str], None]) -> dict:
     from ..progress import progress as bar
 
-    out = check_output_dir(out_dir)
     done = _finished_shards(recipe, out, resume)
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_temporaries(out)

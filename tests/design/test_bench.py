@@ -402,6 +402,42 @@ def test_a_result_of_the_former_single_file_is_taken_up(bench, cli, monkeypatch,
 
 
 @pytest.mark.slow
+def test_a_configuration_another_run_computes_is_waited_for_and_taken_up(bench, monkeypatch, tmp_path, capsys):
+    """Two benchmarks into one --out never compute one configuration at once: the second
+    waits for the first's lock on it and then reads the result the first wrote, training
+    nothing itself."""
+    import os
+    import sys
+    import time
+
+    import optisim.design.run as run
+
+    out = tmp_path / "shared"
+    shutil.copytree(bench[0], out)
+    work = out / "configs" / "w_zf0.50"
+    (found,) = work.glob("result-*.json")
+    aside = found.rename(tmp_path / "computing.json")  # the other run has not written it yet
+    other = subprocess.Popen(
+        [sys.executable, "-c", "import os, sys, time\nfrom optisim.io import held\nwith held(sys.argv[1]):\n"
+         "    print('holding', flush=True)\n    time.sleep(1.0)\n    os.rename(sys.argv[2], sys.argv[3])\n",
+         str(work), str(aside), str(found)],
+        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(pathlib.Path(run.__file__).parents[2])})
+    assert other.stdout.readline().strip() == "holding"
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a configuration another run computes was computed again")
+
+    monkeypatch.setattr(run, "psfs_and_criteria", forbidden)
+    monkeypatch.setattr(run, "learned_error", forbidden)
+    start = time.monotonic()
+    result = run.run_config(run.BenchSettings.tiny(), "w", 0.5, str(out))
+    assert other.wait(timeout=30) == 0
+    assert result["cached"] and time.monotonic() - start > 0.8
+    assert f"another optisim run (pid {other.pid}" in capsys.readouterr().err
+    assert not (out / "configs" / ".w_zf0.50.lock").exists()
+
+
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (./setup.sh --test installs it)")
 def test_html_report_opens_in_a_real_browser(bench, tmp_path):
     out, _ = bench
