@@ -364,7 +364,7 @@ def _settle(moves: list[tuple[Path | None, Path, Path | None]], pid: int, folder
         if not complete:
             if source is not None and not present(source) and present(target):
                 _remove(target)  # the killed run's new entry
-            if present(old):
+            if present(old) and not present(target):  # one made since by someone else stays
                 os.replace(old, target)
         elif present(old):
             _remove(old)
@@ -424,13 +424,13 @@ def atomic_dir(path: str | Path, *, overwrite: bool = True) -> Iterator[Path]:
 @contextlib.contextmanager
 def held(folder: str | Path, *, waiting: Callable[[str], None] | None = None) -> Iterator[None]:
     """Hold ``folder`` for this process while it writes there, so that two runs never write
-    one folder at once: a lock file beside it, ``.NAME.lock``, locked with ``flock``, which
+    one folder at once: a lock file beside it, ``.NAME.optisim-lock``, locked with ``flock``, which
     the system releases however the process ends (a SIGKILL leaves no stale lock), and
     removed on release. Held by another process: fail with one line that names it, or,
     given ``waiting``, tell it that line once and wait for the lock."""
     folder = Path(folder)
     ensure_writable_dir(folder.parent)
-    lock = folder.with_name(f".{folder.name}.lock")
+    lock = folder.with_name(f".{folder.name}.optisim-lock")
     told = False
     while True:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)

@@ -46,7 +46,7 @@ def test_a_held_folder_is_refused_naming_its_run_and_freed_when_that_run_is_kill
         proc.send_signal(signal.SIGKILL)  # no handler runs: the system releases the lock
         proc.wait(timeout=30)
         with held(folder):
-            assert (tmp_path / ".out.lock").is_file()
+            assert (tmp_path / ".out.optisim-lock").is_file()
     finally:
         proc.kill()
     assert list(tmp_path.iterdir()) == []  # released: the lock file goes with it

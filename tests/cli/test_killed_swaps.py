@@ -150,3 +150,24 @@ def test_a_live_writers_or_another_hosts_journal_is_left_alone(tmp_path):
         (stage / "b.txt").write_text("new b")
     assert live.is_file() and other.is_file() and (out / ".a.txt.old-1-0000aaaa").read_text() == "set aside"
     assert not (out / "a.txt").exists() and (out / "b.txt").read_text() == "new b"
+
+
+def test_a_file_made_since_where_a_killed_swap_left_a_gap_is_kept(tmp_path):
+    """Killed with an old file set aside and the new one not yet in place: a file someone
+    writes there before the next command is theirs, and settling the swap leaves it."""
+    gaps = 0
+    for kill_at in range(1, 40):
+        folder = tmp_path / f"k{kill_at}"
+        folder.mkdir()
+        _prepare("pair", folder)
+        child = subprocess.run([sys.executable, "-c", CHILD, "pair", str(folder), str(kill_at)],
+                               env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+                               timeout=60)
+        if child.returncode == 0:
+            break
+        if not (folder / "frame.exr").exists():
+            gaps += 1
+            (folder / "frame.exr").write_text("the user's")
+            check_output_file(folder / "frame.exr", overwrite=True)
+            assert (folder / "frame.exr").read_text() == "the user's", kill_at
+    assert gaps >= 1

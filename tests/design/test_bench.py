@@ -434,7 +434,7 @@ def test_a_configuration_another_run_computes_is_waited_for_and_taken_up(bench, 
     assert other.wait(timeout=30) == 0
     assert result["cached"] and time.monotonic() - start > 0.8
     assert f"another optisim run (pid {other.pid}" in capsys.readouterr().err
-    assert not (out / "configs" / ".w_zf0.50.lock").exists()
+    assert not (out / "configs" / ".w_zf0.50.optisim-lock").exists()
 
 
 @pytest.mark.slow
