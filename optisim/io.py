@@ -45,12 +45,18 @@ def _temporary_sibling(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
+def temporary_name(name: str, pid: str = r"\d+") -> re.Pattern:
+    """What :func:`_temporary_sibling` names the temporaries of entries whose names match the
+    regex ``name``, by the processes ``pid`` matches (captured)."""
+    return re.compile(rf"\.{name}\.tmp-({pid})-[0-9a-f]{{8}}")
+
+
 def _clear_stale_siblings(path: Path) -> None:
     """Remove the temporary folders beside ``path`` that an optisim command killed outright
     (SIGKILL, a power cut: no handler runs) left: named as :func:`_temporary_sibling` names
     them, carrying :data:`MARKER` written on this host, by a process that is gone. A live
     writer's, another host's (a shared disk) and anything without the marker stay."""
-    pattern = re.compile(rf"\.{re.escape(path.name)}\.tmp-(\d+)-[0-9a-f]{{8}}")
+    pattern = temporary_name(re.escape(path.name))
     with contextlib.suppress(OSError):
         for entry in path.parent.iterdir():
             found = pattern.fullmatch(entry.name)
@@ -376,7 +382,7 @@ def _settle(moves: list[tuple[Path | None, Path, Path | None]], pid: int, folder
 
 def _is_temporary_of(path: Path, pid: int) -> bool:
     """``path`` is named as :func:`_temporary_sibling` names the temporaries of process ``pid``."""
-    return re.fullmatch(rf"\..+\.tmp-{pid}-[0-9a-f]{{8}}", path.name) is not None
+    return temporary_name(".+", str(pid)).fullmatch(path.name) is not None
 
 
 def _remove(path: Path) -> None:

@@ -17,7 +17,6 @@ moment leaves only valid shards, and ``--resume`` picks up the rest.
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 from .. import __version__
 from ..config import to_dict
 from ..errors import OptisimError
-from ..io import atomic_path, check_output_dir, held, read_json, sha256_file, write_json
+from ..io import atomic_path, check_output_dir, held, read_json, sha256_file, temporary_name, write_json
 from .recipe import Recipe, recipe_hash
 from .shard import ShardData, write_shard
 
@@ -159,7 +158,7 @@ def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]
 
 #: The names ``io.atomic_path`` gives a shard while it is written, and the folder's
 #: writability probe while it exists (pid, 8 hex digits).
-_SHARD_TEMPORARY = re.compile(r"\.(shard-\d{5}\.h5|probe)\.tmp-\d+-[0-9a-f]{8}")
+_SHARD_TEMPORARY = temporary_name(r"(?:shard-\d{5}\.h5|probe)")
 
 
 def _remove_stale_temporaries(out: Path) -> None:
