@@ -17,6 +17,8 @@ MAX_STEPS = 20000
 MAX_STARTS = 16
 #: Largest learning rate of the mask's logits: a step as large as the starting logits.
 MAX_MASK_LR = 1.0
+#: Largest weight of the depth bound: at 100 a centimetre of bound outweighs a metre of L1.
+MAX_BOUND_WEIGHT = 100.0
 #: Most wall depths: a step costs about their number times one's (6: 0.5 s on 2 cores).
 MAX_WALL_DEPTHS = 32
 
@@ -55,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--wall-depths", type=int, default=None,
                    help="wall depths the layouts are composed from, even in 1/Z (default 6; 16 with --gpu); a "
                         "step costs about their number times as much as one's")
+    a.add_argument("--bound-weight", type=float, default=None,
+                   help="weight of the depth bound in the loss: the Cramer-Rao bound of Levin et al.'s "
+                        "discriminability between neighbouring wall depths, metres like the L1 (default 0: the L1 "
+                        "alone)")
     a.add_argument("--min-open", type=float, default=None,
                    help="least open share of the 9 mm disc, the light throughput the mask keeps (default 0.15)")
     a.add_argument("--sensor", choices=["small", "crop"], default="small",
@@ -144,6 +150,10 @@ def settings_from(args: argparse.Namespace):
         if not 2 <= args.wall_depths <= MAX_WALL_DEPTHS:
             raise OptisimError(f"--wall-depths {args.wall_depths}: between 2 and {MAX_WALL_DEPTHS}")
         settings = dataclasses.replace(settings, depth_count=args.wall_depths)
+    if args.bound_weight is not None:
+        if not 0 <= args.bound_weight <= MAX_BOUND_WEIGHT:
+            raise OptisimError(f"--bound-weight {args.bound_weight}: between 0 and {MAX_BOUND_WEIGHT:g}")
+        settings = dataclasses.replace(settings, bound_weight=args.bound_weight)
     if args.min_open is not None:
         most = float(allowed_cells(grid, settings.nozzle_mm).sum() / disc_cells(grid))
         if not 0 < args.min_open <= most:

@@ -24,6 +24,10 @@ mask:
   depth and scaled by the open fraction, as the factory's bank does.
 * **Network and loss**: :class:`optisim.train.model.DepthNet` and the masked L1 of the
   training loop.
+* **Discriminability** (:func:`discriminability`): Levin et al.'s symmetric KL divergence
+  between the image distributions under two PSFs, :func:`optisim.design.criteria.discriminability`
+  in torch, so a design can reward telling neighbouring depths apart where its network
+  cannot yet.
 """
 
 from __future__ import annotations
@@ -246,6 +250,21 @@ def _disc_fraction(n: int) -> float:
     """Share of the bounding square covered by the frame disc (open fraction is of the disc)."""
     c = (np.arange(n) + 0.5) / n - 0.5
     return float(np.mean(np.hypot(*np.meshgrid(c, c)) <= 0.5))
+
+
+def discriminability(psfs: torch.Tensor, noise: float) -> torch.Tensor:
+    """(K - 1,) symmetric KL divergences (nats) between the image distributions of
+    neighbouring PSFs of (K, s, s), under the 1/f prior with sensor noise ``noise``:
+    :func:`optisim.design.criteria.discriminability` of each pair."""
+    from .criteria import one_over_f_prior
+
+    size = psfs.shape[-1]
+    prior = torch.from_numpy(one_over_f_prior(size)).to(device=psfs.device, dtype=psfs.dtype)
+    centred = torch.fft.ifftshift(psfs / psfs.sum(dim=(1, 2), keepdim=True), dim=(1, 2))
+    k = torch.fft.fft2(centred)
+    spectra = (k.real**2 + k.imag**2) * prior + noise**2
+    a, b = spectra[:-1], spectra[1:]
+    return 0.5 * (a / b + b / a - 2.0).sum(dim=(1, 2))
 
 
 def masked_l1(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:

@@ -128,6 +128,14 @@ class DesignSettings:
     """Network-only steps on the printed grid before it is scored, the network's learning
     rate falling linearly to zero: the projection onto a printable mask can change cells
     the network has not seen, and at the full rate the last steps' noise decided the score."""
+    bound_weight: float = 0.0
+    """Weight of the depth bound in the loss (:func:`depth_bound`): the mean over the wall
+    depths' neighbouring pairs of dZ / sqrt(J), J Levin et al.'s KL discriminability of
+    the two PSFs, the Cramer-Rao bound on a depth read from one PSF patch under the 1/f
+    prior, metres like the L1. It rewards masks that tell depths apart where the network
+    does not read them yet (the far end). 0: the L1 alone."""
+    bound_noise: float = 0.01
+    """Sensor noise relative to the image, for the depth bound (the benchmark's)."""
     held_out_windows: int = 32
     """Windows of ``batch`` held-out layouts each that a finished mask is scored on (a
     step's L1 scatters over 8-55 cm from window to window; the same windows for every start
@@ -319,7 +327,9 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
             layouts = [draw_layers(rng, height, width, recipe.layout) for _ in range(count)]
             stack = layout_stack(layouts, (height, width), window, depths, parallax, rng)
         stack = to_device(stack, device)
-        return image_layouts(walls, psfs, stack, window, count, k), stack.depth[:, None]
+        return image_layouts(walls, psfs, stack, window, count, k), stack.depth[:, None], psfs
+
+    gaps = torch.from_numpy(np.diff(depths)).to(device)
 
     for step in range(total):
         designing = step >= settings.warmup_steps
@@ -328,13 +338,14 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         soft = torch.sigmoid(beta * logits) * allowed
         hard = (soft > 0.5).to(soft.dtype)
         t = hard + soft - soft.detach() if progress >= 1 - settings.hard_fraction else soft
-        batch, target = draw(rng, t.repeat_interleave(sub, 0).repeat_interleave(sub, 1), settings.batch)
+        batch, target, psfs = draw(rng, t.repeat_interleave(sub, 0).repeat_interleave(sub, 1), settings.batch)
         pred = net(batch)
         l1 = diff.masked_l1(pred, target)
         open_share = (t * allowed).sum() / disc
         penalty = (diff_penalties(t, allowed) + 10 * torch.relu(settings.min_open_fraction - open_share)
                    + (torch.relu(0.1 - asymmetry(t)) if symmetric_matters else 0.0))
-        loss = l1 + settings.penalty * penalty
+        bound = depth_bound(psfs, gaps, settings.bound_noise)
+        loss = l1 + settings.penalty * penalty + settings.bound_weight * bound
         opt_net.zero_grad()
         opt_mask.zero_grad()
         loss.backward()
@@ -347,7 +358,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         flips = 0 if previous is None else int((now != previous).sum())
         previous = now
         row = {"stage": "design" if designing else "warmup", "step": step, "l1_m": float(l1.detach()),
-               "penalty": float(penalty.detach()), "beta": beta, "open_fraction": float(open_share.detach()),
+               "penalty": float(penalty.detach()), "bound_m": float(bound.detach()), "beta": beta, "open_fraction": float(open_share.detach()),
                "hard": bool(progress >= 1 - settings.hard_fraction), "flips": flips}
         losses.append(row)
         if step in keep:
@@ -366,7 +377,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     for i in range(settings.polish_steps):
         for group in opt_net.param_groups:
             group["lr"] = settings.lr_network * (1 - i / settings.polish_steps)
-        batch, target = draw(rng, printed, settings.batch)
+        batch, target, _ = draw(rng, printed, settings.batch)
         l1 = diff.masked_l1(net(batch), target)
         opt_net.zero_grad()
         l1.backward()
@@ -379,12 +390,22 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
     # means of windows that differ this much the network read 15-68 cm
     with torch.no_grad():
         for i in range(settings.held_out_windows):
-            batch, target = draw(held_rng, printed, settings.batch)
+            batch, target, _ = draw(held_rng, printed, settings.batch)
             held_out.append(float(diff.masked_l1(net(batch), target)))
             if on_step is not None:
                 on_step({"stage": "score", "step": i, "l1_m": held_out[-1]})
     return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
                         time.perf_counter() - t0, str(device))
+
+
+def depth_bound(psfs: torch.Tensor, gaps: torch.Tensor, noise: float) -> torch.Tensor:
+    """Mean over neighbouring PSFs (K, s, s), ``gaps`` (K - 1,) metres apart, of the
+    Cramer-Rao bound dZ / sqrt(J) on a depth read from one patch, J their symmetric KL
+    divergence (:func:`~.differentiable.discriminability`, ~ Fisher information x dZ^2)."""
+    from . import differentiable as diff
+
+    j = diff.discriminability(psfs.to(torch.float64), noise)
+    return (gaps / j.clamp_min(1e-12).sqrt()).mean()
 
 
 def work_units(settings: DesignSettings) -> int:
