@@ -204,6 +204,28 @@ def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary(
     assert all(r["flips"] == 0 for r in still)  # steps of 1e-6 flip none
 
 
+def test_the_depth_bound_in_the_loss_steers_the_mask_to_tell_depths_apart():
+    import dataclasses
+
+    from optisim.cli import build_parser
+    from optisim.cli.design import settings_from
+
+    tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
+    recipe = optimise.wall_recipe(tiny)
+    sharp, depths = optimise.sharp_walls(recipe)
+
+    def bounds(weight: float) -> list[float]:
+        settings = dataclasses.replace(tiny, steps=24, bound_weight=weight, polish_steps=0, held_out_windows=1)
+        rows = optimise.optimise_mask(settings, sharp, depths, recipe).losses
+        return [r["bound_m"] for r in rows if r["stage"] == "design"]
+
+    steered, free = bounds(100.0), bounds(0.0)
+    assert steered[0] == pytest.approx(free[0])  # the same start, the same first step
+    # the binarisation alone raises the bound from the grey start (beta 1 to 12): 2.1 to
+    # 3.2 mm on the tiny walls without the weight, to 2.3 with it
+    assert steered[-1] < 0.8 * free[-1]
+
+
 def test_the_polish_before_the_score_lowers_the_networks_rate_to_zero():
     # at the full rate the last steps' noise decided the held-out score of a mask
     import dataclasses
@@ -231,8 +253,9 @@ def test_the_mask_learning_rate_and_the_wall_depths_reach_the_settings():
     default, gpu = optimise.DesignSettings(), optimise.DesignSettings.gpu()
     assert (settings().lr_mask, settings().depth_count) == (default.lr_mask, default.depth_count)
     assert settings("--gpu").depth_count == gpu.depth_count
-    chosen = settings("--mask-lr", "0.3", "--wall-depths", "12", "--min-open", "0.25")
-    assert (chosen.lr_mask, chosen.depth_count, chosen.min_open_fraction) == (0.3, 12, 0.25)
+    chosen = settings("--mask-lr", "0.3", "--wall-depths", "12", "--min-open", "0.25", "--bound-weight", "5")
+    assert (chosen.lr_mask, chosen.depth_count, chosen.min_open_fraction, chosen.bound_weight) == (0.3, 12, 0.25, 5)
+    assert settings().bound_weight == default.bound_weight == 0
     assert settings().min_open_fraction == default.min_open_fraction
     assert settings("--gpu", "--wall-depths", "8").depth_count == 8
     assert optimise.wall_recipe(chosen).bank.depth_count == 12  # the walls rendered
@@ -318,6 +341,9 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
     for value in ("0", "2"):
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--mask-lr", value), "--mask-lr")
+    for value in ("-1", "101"):
+        assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--bound-weight", value),
+                              "--bound-weight", "between 0 and 100")
     for value in ("0", "0.9"):  # 13 x 13 cells inside the rim cover 67 % of the disc
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--min-open", value), "--min-open",
                               "between 0 and 0.67")
