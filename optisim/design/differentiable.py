@@ -26,8 +26,8 @@ mask:
   training loop.
 * **Discriminability** (:func:`discriminability`): Levin et al.'s symmetric KL divergence
   between the image distributions under two PSFs, :func:`optisim.design.criteria.discriminability`
-  in torch, so a design can reward telling neighbouring depths apart where its network
-  cannot yet.
+  in torch, and from it :func:`depth_bound`, so a design can reward telling neighbouring
+  depths apart where its network cannot yet.
 """
 
 from __future__ import annotations
@@ -265,6 +265,14 @@ def discriminability(psfs: torch.Tensor, noise: float) -> torch.Tensor:
     spectra = (k.real**2 + k.imag**2) * prior + noise**2
     a, b = spectra[:-1], spectra[1:]
     return 0.5 * (a / b + b / a - 2.0).sum(dim=(1, 2))
+
+
+def depth_bound(psfs: torch.Tensor, gaps: torch.Tensor, noise: float) -> torch.Tensor:
+    """Mean over neighbouring PSFs (K, s, s), ``gaps`` (K - 1,) metres apart, of the
+    Cramer-Rao bound dZ / sqrt(J) on a depth read from one patch: the symmetric KL
+    divergence J of :func:`discriminability` is about the Fisher information times dZ^2."""
+    j = discriminability(psfs.to(torch.float64), noise)
+    return (gaps / j.clamp_min(1e-12).sqrt()).mean()
 
 
 def masked_l1(pred: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:

@@ -129,10 +129,10 @@ class DesignSettings:
     rate falling linearly to zero: the projection onto a printable mask can change cells
     the network has not seen, and at the full rate the last steps' noise decided the score."""
     bound_weight: float = 0.0
-    """Weight of the depth bound in the loss (:func:`depth_bound`): the mean over the wall
-    depths' neighbouring pairs of dZ / sqrt(J), J Levin et al.'s KL discriminability of
-    the two PSFs, the Cramer-Rao bound on a depth read from one PSF patch under the 1/f
-    prior, metres like the L1. It rewards masks that tell depths apart where the network
+    """Weight of the depth bound in the loss (:func:`~.differentiable.depth_bound`): the
+    mean over the wall depths' neighbouring pairs of dZ / sqrt(J), J Levin et al.'s KL
+    discriminability of the two PSFs, the Cramer-Rao bound on a depth read from one PSF
+    patch under the 1/f prior, metres like the L1. It rewards masks that tell depths apart where the network
     does not read them yet (the far end). 0: the L1 alone."""
     bound_noise: float = 0.01
     """Sensor noise relative to the image, for the depth bound (the benchmark's)."""
@@ -344,7 +344,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         open_share = (t * allowed).sum() / disc
         penalty = (diff_penalties(t, allowed) + 10 * torch.relu(settings.min_open_fraction - open_share)
                    + (torch.relu(0.1 - asymmetry(t)) if symmetric_matters else 0.0))
-        bound = depth_bound(psfs, gaps, settings.bound_noise)
+        bound = diff.depth_bound(psfs, gaps, settings.bound_noise)
         loss = l1 + settings.penalty * penalty + settings.bound_weight * bound
         opt_net.zero_grad()
         opt_mask.zero_grad()
@@ -358,8 +358,9 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
         flips = 0 if previous is None else int((now != previous).sum())
         previous = now
         row = {"stage": "design" if designing else "warmup", "step": step, "l1_m": float(l1.detach()),
-               "penalty": float(penalty.detach()), "bound_m": float(bound.detach()), "beta": beta, "open_fraction": float(open_share.detach()),
-               "hard": bool(progress >= 1 - settings.hard_fraction), "flips": flips}
+               "penalty": float(penalty.detach()), "bound_m": float(bound.detach()), "beta": beta,
+               "open_fraction": float(open_share.detach()), "hard": bool(progress >= 1 - settings.hard_fraction),
+               "flips": flips}
         losses.append(row)
         if step in keep:
             snapshots.append((step, soft.detach().cpu().numpy().copy()))
@@ -396,16 +397,6 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
                 on_step({"stage": "score", "step": i, "l1_m": held_out[-1]})
     return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
                         time.perf_counter() - t0, str(device))
-
-
-def depth_bound(psfs: torch.Tensor, gaps: torch.Tensor, noise: float) -> torch.Tensor:
-    """Mean over neighbouring PSFs (K, s, s), ``gaps`` (K - 1,) metres apart, of the
-    Cramer-Rao bound dZ / sqrt(J) on a depth read from one patch, J their symmetric KL
-    divergence (:func:`~.differentiable.discriminability`, ~ Fisher information x dZ^2)."""
-    from . import differentiable as diff
-
-    j = diff.discriminability(psfs.to(torch.float64), noise)
-    return (gaps / j.clamp_min(1e-12).sqrt()).mean()
 
 
 def work_units(settings: DesignSettings) -> int:

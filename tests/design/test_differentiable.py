@@ -238,27 +238,24 @@ def test_torch_discriminability_is_levins_kl_of_the_criteria():
 def test_the_depth_bound_is_a_cramer_rao_bound_that_converges_as_the_pairs_close():
     """J ~ F dZ^2 for close depths, so dZ / sqrt(J) tends to 1 / sqrt(F), whatever dZ; and
     it grows with depth, where the blur changes more slowly per metre."""
-    from optisim.design.optimise import depth_bound
-
     mask = torch.from_numpy(load_aperture("w").raster(104))
     bounds = {}
     for z in (1.0, 2.0):
         for dz in (0.02, 0.01):
             model = diff.PSFModel.build(CAMERA, [z, z + dz], 33, 104)
-            bounds[z, dz] = float(depth_bound(diff.psf(mask, model), torch.tensor([dz], dtype=torch.float64), 0.01))
+            gap = torch.tensor([dz], dtype=torch.float64)
+            bounds[z, dz] = float(diff.depth_bound(diff.psf(mask, model), gap, 0.01))
     for z in (1.0, 2.0):
         assert bounds[z, 0.01] == pytest.approx(bounds[z, 0.02], rel=0.03)
     assert bounds[2.0, 0.01] > 2 * bounds[1.0, 0.01]
 
 
 def test_gradients_of_the_depth_bound_agree_with_finite_differences():
-    from optisim.design.optimise import depth_bound
-
     model, *_ , logits, sub = _small_problem()
     gaps = torch.tensor([0.8], dtype=torch.float64)
 
     def loss(z: torch.Tensor) -> torch.Tensor:
         mask = torch.sigmoid(z).repeat_interleave(sub, 0).repeat_interleave(sub, 1)
-        return depth_bound(diff.psf(mask, model), gaps, 0.01)
+        return diff.depth_bound(diff.psf(mask, model), gaps, 0.01)
 
     assert_gradients_agree(loss, logits, eps=1e-6, rel=1e-5, floor=1e-4)
