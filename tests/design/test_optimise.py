@@ -181,15 +181,21 @@ def test_the_progress_counts_every_unit_of_work_the_optimiser_does():
     assert [r["stage"] for r in rows[len(rows) // 2:]] == one
 
 
-def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary():
-    import dataclasses
-
+@pytest.fixture(scope="module")
+def tiny_walls():
+    """The ``--tiny`` settings, their wall recipe and its rendered sharp walls and depths."""
     from optisim.cli import build_parser
     from optisim.cli.design import settings_from
 
     tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
     recipe = optimise.wall_recipe(tiny)
-    sharp, depths = optimise.sharp_walls(recipe)
+    return (tiny, recipe, *optimise.sharp_walls(recipe))
+
+
+def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary(tiny_walls):
+    import dataclasses
+
+    tiny, recipe, sharp, depths = tiny_walls
 
     def rows(lr: float) -> list[dict]:
         settings = dataclasses.replace(tiny, steps=12, lr_mask=lr, polish_steps=0, held_out_windows=1)
@@ -204,15 +210,10 @@ def test_each_step_records_the_cells_it_flipped_and_whether_the_mask_was_binary(
     assert all(r["flips"] == 0 for r in still)  # steps of 1e-6 flip none
 
 
-def test_the_depth_bound_in_the_loss_steers_the_mask_to_tell_depths_apart():
+def test_the_depth_bound_in_the_loss_steers_the_mask_to_tell_depths_apart(tiny_walls):
     import dataclasses
 
-    from optisim.cli import build_parser
-    from optisim.cli.design import settings_from
-
-    tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
-    recipe = optimise.wall_recipe(tiny)
-    sharp, depths = optimise.sharp_walls(recipe)
+    tiny, recipe, sharp, depths = tiny_walls
 
     def bounds(weight: float) -> list[float]:
         settings = dataclasses.replace(tiny, steps=24, bound_weight=weight, polish_steps=0, held_out_windows=1)
@@ -226,17 +227,12 @@ def test_the_depth_bound_in_the_loss_steers_the_mask_to_tell_depths_apart():
     assert steered[-1] < 0.8 * free[-1]
 
 
-def test_the_polish_before_the_score_lowers_the_networks_rate_to_zero():
+def test_the_polish_before_the_score_lowers_the_networks_rate_to_zero(tiny_walls):
     # at the full rate the last steps' noise decided the held-out score of a mask
     import dataclasses
 
-    from optisim.cli import build_parser
-    from optisim.cli.design import settings_from
-
-    tiny = settings_from(build_parser().parse_args(["design", "aperture", "--out", "x", "--tiny"]))
+    tiny, recipe, sharp, depths = tiny_walls
     settings = dataclasses.replace(tiny, polish_steps=5)
-    recipe = optimise.wall_recipe(settings)
-    sharp, depths = optimise.sharp_walls(recipe)
     rows = []
     optimise.optimise_mask(settings, sharp, depths, recipe, rows.append)
     rates = [r["lr_network"] for r in rows if r["stage"] == "polish"]
