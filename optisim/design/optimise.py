@@ -134,8 +134,8 @@ class DesignSettings:
     discriminability of the two PSFs, the Cramer-Rao bound on a depth read from one PSF
     patch under the 1/f prior, metres like the L1. It rewards masks that tell depths apart
     where the network does not read them yet (the far end). 0: the L1 alone; at the CPU
-    settings weights of 3 and 10 read no better on the benchmark (README, "The depth bound
-    in the design")."""
+    settings weights of 3 and 10 read better than 0 from one start, and no better than the
+    best design measured (README, "The depth bound in the design")."""
     bound_noise: float = 0.01
     """Sensor noise relative to the image, for the depth bound (the benchmark's)."""
     held_out_windows: int = 32
