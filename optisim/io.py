@@ -452,6 +452,8 @@ def held(folder: str | Path, *, waiting: Callable[[str], None] | None = None) ->
                     told = True
                 fcntl.flock(fd, fcntl.LOCK_EX)
             if _same_file(fd, lock):  # else its holder removed it as we waited: lock the new one
+                if not _is_lock(fd):  # a file of that name someone else made: neither emptied nor removed
+                    raise OptisimError(f"{lock}: is not an optisim lock; move it away")
                 break
         except BaseException:
             os.close(fd)
@@ -464,6 +466,19 @@ def held(folder: str | Path, *, waiting: Callable[[str], None] | None = None) ->
     finally:
         lock.unlink(missing_ok=True)  # still held: a waiter finds its lock gone and takes a new one
         os.close(fd)
+
+
+def _is_lock(fd: int) -> bool:
+    """The locked file is empty or names its holder, as :func:`held` writes it (a holder
+    killed outright leaves either)."""
+    text = os.pread(fd, 4097, 0)
+    if not text:
+        return True
+    try:
+        owner = json.loads(text)
+    except ValueError:
+        return False
+    return isinstance(owner, dict) and set(owner) == {"host", "pid"}
 
 
 def _lock_owner(fd: int) -> str:

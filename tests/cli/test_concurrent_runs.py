@@ -52,6 +52,20 @@ def test_a_held_folder_is_refused_naming_its_run_and_freed_when_that_run_is_kill
     assert list(tmp_path.iterdir()) == []  # released: the lock file goes with it
 
 
+def test_a_file_at_the_locks_name_that_optisim_did_not_write_is_left_as_it_was(tmp_path):
+    folder = tmp_path / "out"
+    theirs = tmp_path / ".out.optisim-lock"
+    theirs.write_text("notes of my own\n")
+    with pytest.raises(OptisimError, match="is not an optisim lock"):
+        with held(folder):
+            pass
+    assert theirs.read_text() == "notes of my own\n"
+    theirs.write_text('{"host": "elsewhere", "pid": 1}')  # a killed holder's: taken over
+    with held(folder):
+        pass
+    assert not theirs.exists()
+
+
 def test_a_waiting_run_takes_the_folder_once_its_holder_ends(tmp_path):
     folder = tmp_path / "out"
     proc = holder(folder, 1.0)
