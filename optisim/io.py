@@ -8,7 +8,10 @@ mistake for a result (a run killed outright leaves its temporary folder, which t
 run into the same place removes). Where an old result gives way, it is set aside and a
 journal says so until the new one is in place: a run killed outright in those few renames
 is completed or undone by the next command that writes there, and the old result is
-never lost. A folder optisim writes carries :data:`MARKER`; only
+never lost. Everything renamed into place is flushed to the disk first, and the journal
+before the first rename (:func:`_durable`): after a power cut a target holds its old
+entry or the whole new one, never a new name over data that never reached the disk. A
+folder optisim writes carries :data:`MARKER`; only
 such a folder is ever replaced, so a folder of the user's own is never deleted. Verbs
 check their outputs before any work with :func:`check_output_folder` and
 :func:`check_output_file`.
@@ -17,6 +20,7 @@ check their outputs before any work with :func:`check_output_folder` and
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import json
@@ -237,7 +241,9 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
     with _unlinked(_temporary_sibling(paths[0])) as tmp:
         ensure_writable_dir(paths[0].parent)
         yield [tmp]
+        _durable(tmp)
         os.replace(tmp, paths[0])  # one rename is atomic by itself
+        _durable_entries(paths[0].parent)
 
 
 @contextlib.contextmanager
@@ -291,6 +297,9 @@ def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
     olds = {target: target.with_name(f".{target.name}.old-{os.getpid()}-{token}")
             for _, target in moves if target.exists() or target.is_symlink()}
     journal = folder / f".optisim-swap-{socket.gethostname()}-{os.getpid()}-{token}.json"
+    for source, _ in moves:
+        if source is not None:
+            _durable(source)
     with _signals_held():
         placed: list[Path] = []
         try:
@@ -301,6 +310,7 @@ def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
                 if source is not None:
                     os.replace(source, target)
                     placed.append(target)
+            _durable_entries(folder)
         except BaseException:
             for target in placed:
                 _remove(target)
@@ -328,7 +338,9 @@ def _write_journal(journal: Path, folder: Path, moves: list[tuple[Path | None, P
     record = {"moves": [[name(s), name(t), name(o)] for s, t, o in moves]}
     draft = _journal_draft(journal)
     draft.write_text(json.dumps(record) + "\n")
+    _durable(draft)
     os.replace(draft, journal)
+    _durable_entries(folder)  # the journal is on the disk before the first move it records
 
 
 def _journal_draft(journal: Path) -> Path:
@@ -378,6 +390,40 @@ def _settle(moves: list[tuple[Path | None, Path, Path | None]], pid: int, folder
         top = None if source is None else folder / Path(os.path.relpath(source, folder)).parts[0]
         if present(top) and _is_temporary_of(top, pid):
             _remove(top)
+
+
+def _durable(path: Path) -> None:
+    """Flush ``path`` (a file, or a folder with everything in it) to the disk. A rename may
+    reach the disk before the data it names (ext4, XFS and btrfs promise no order), so what
+    is renamed into place is flushed first; a link is left alone, and a missing path too."""
+    if path.is_symlink() or not path.exists():
+        return
+    if not path.is_dir():
+        _fsync(path)
+        return
+    for root, folders, files in os.walk(path):
+        for name in files:
+            if not os.path.islink(os.path.join(root, name)):
+                _fsync(Path(root, name))
+        _fsync(Path(root), folder=True)
+
+
+def _durable_entries(folder: Path) -> None:
+    """Flush ``folder``'s own entries (the renames into it) to the disk."""
+    _fsync(folder, folder=True)
+
+
+def _fsync(path: Path, *, folder: bool = False) -> None:
+    """fsync ``path``. A file system that cannot (EINVAL, ENOTSUP: some network and virtual
+    ones) is written as it allows; a failed flush (EIO, ENOSPC) fails the write."""
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if folder else 0))
+    try:
+        os.fsync(fd)
+    except OSError as err:
+        if err.errno not in (errno.EINVAL, errno.ENOTSUP):
+            raise
+    finally:
+        os.close(fd)
 
 
 def _is_temporary_of(path: Path, pid: int) -> bool:

@@ -1,0 +1,66 @@
+"""What flushing each output to the disk before its rename costs (README, Performance).
+
+Every writer (``atomic_path``, ``atomic_dir``, ``staged``) fsyncs what it renames into
+place and the folder it renames into. Timed here in one process, in a scratch folder on
+the disk that holds the repository: a 200 kB file replaced in place (a shard, a cached
+result) and a folder of 50 such files replacing its former self (a render's frames),
+each with the flushes and, as the anchor measured in the same run, with ``os.fsync`` made
+a no-op (what the writers did before).
+
+    .venv/bin/python benchmarks/durable_writes.py [--repeats 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from optisim.io import atomic_dir, atomic_path
+
+
+def one_file(folder: Path, data: bytes, repeats: int) -> float:
+    t = time.perf_counter()
+    for i in range(repeats):
+        with atomic_path(folder / f"shard-{i % 30:03d}.npz") as tmp:
+            tmp.write_bytes(data)
+    return (time.perf_counter() - t) / repeats
+
+
+def one_folder(folder: Path, data: bytes, repeats: int, files: int = 50) -> float:
+    t = time.perf_counter()
+    for _ in range(repeats):
+        with atomic_dir(folder / "frames") as tmp:
+            for j in range(files):
+                (tmp / f"{j:04d}.exr").write_bytes(data)
+    return (time.perf_counter() - t) / repeats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=300)
+    args = parser.parse_args()
+    data = np.random.default_rng(0).bytes(200_000)
+    flush = os.fsync
+    rows = []
+    for label, fsync in (("no flush (anchor)", lambda fd: None), ("flushed", flush)):
+        os.fsync = fsync
+        try:
+            with tempfile.TemporaryDirectory(dir=Path(__file__).resolve().parent.parent) as d:
+                rows.append((label, one_file(Path(d), data, args.repeats),
+                             one_folder(Path(d), data, max(1, args.repeats // 30))))
+        finally:
+            os.fsync = flush
+    for label, file_s, folder_s in rows:
+        print(f"{label:18s}: one 200 kB file {1e3 * file_s:6.2f} ms, a folder of 50 {1e3 * folder_s:6.1f} ms")
+    (_, a, b), (_, c, d) = rows
+    print(f"the flushes add {1e3 * (c - a):.2f} ms per file replaced and {1e3 * (d - b) / 50:.2f} ms per file "
+          f"of a folder (load {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
+
+
+if __name__ == "__main__":
+    main()
