@@ -4,8 +4,8 @@ Every writer goes through :func:`atomic_path` (one file), :func:`atomic_dir` (a 
 of outputs) or :func:`staged` (the files of one result in a folder that holds more):
 the data is written under a hidden temporary name beside the target and renamed into
 place only when complete, so a crash or a bad input leaves nothing a reader could
-mistake for a result (a run killed outright leaves its temporary folder, which the next
-run into the same place removes). Where an old result gives way, it is set aside and a
+mistake for a result (a run killed outright leaves its temporary, which the next run into
+the same place removes). Where an old result gives way, it is set aside and a
 journal says so until the new one is in place: a run killed outright in those few renames
 is completed or undone by the next command that writes there, and the old result is
 never lost. Everything renamed into place is flushed to the disk first, and the journal
@@ -45,28 +45,40 @@ from .errors import OptisimError
 MARKER = ".optisim-output"
 
 
+def _host_tag() -> str:
+    """8 hex digits of this host's name: a temporary file carries no marker, so its name
+    says which host's process wrote it."""
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
 def _temporary_sibling(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}-{_host_tag()}")
 
 
 def temporary_name(name: str, pid: str = r"\d+") -> re.Pattern:
     """What :func:`_temporary_sibling` names the temporaries of entries whose names match the
-    regex ``name``, by the processes ``pid`` matches (captured)."""
-    return re.compile(rf"\.{name}\.tmp-({pid})-[0-9a-f]{{8}}")
+    regex ``name``, by the processes ``pid`` matches (captured), and the writer's host tag
+    (captured; absent in the names of earlier versions)."""
+    return re.compile(rf"\.{name}\.tmp-({pid})-[0-9a-f]{{8}}(?:-([0-9a-f]{{8}}))?")
 
 
 def _clear_stale_siblings(path: Path) -> None:
-    """Remove the temporary folders beside ``path`` that an optisim command killed outright
+    """Remove the temporaries beside ``path`` that an optisim command killed outright
     (SIGKILL, a power cut: no handler runs) left: named as :func:`_temporary_sibling` names
-    them, carrying :data:`MARKER` written on this host, by a process that is gone. A live
-    writer's, another host's (a shared disk) and anything without the marker stay."""
+    them, by a process of this host that is gone; a folder must carry :data:`MARKER` written
+    on this host, a file the host's tag in its name. A live writer's, another host's (a
+    shared disk) and anything else stay."""
     pattern = temporary_name(re.escape(path.name))
+    prefix = f".{path.name}.tmp-"
     with contextlib.suppress(OSError):
-        for entry in path.parent.iterdir():
-            found = pattern.fullmatch(entry.name)
-            if found and entry.is_dir() and not entry.is_symlink() and _written_here(entry) \
-                    and not _running(int(found.group(1))):
-                shutil.rmtree(entry, ignore_errors=True)
+        for entry in os.scandir(path.parent):
+            found = pattern.fullmatch(entry.name) if entry.name.startswith(prefix) else None
+            if found is None or entry.is_symlink() or _running(int(found.group(1))):
+                continue
+            if entry.is_dir() and _written_here(Path(entry.path)):
+                shutil.rmtree(entry.path, ignore_errors=True)
+            elif entry.is_file() and found.group(2) == _host_tag():
+                Path(entry.path).unlink(missing_ok=True)
 
 
 def _written_here(folder: Path) -> bool:
@@ -240,6 +252,7 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
         return
     with _unlinked(_temporary_sibling(paths[0])) as tmp:
         ensure_writable_dir(paths[0].parent)
+        _clear_stale_siblings(paths[0])
         yield [tmp]
         _durable(tmp)
         os.replace(tmp, paths[0])  # one rename is atomic by itself

@@ -157,7 +157,7 @@ def _finished_shards(recipe: Recipe, out: Path, resume: bool) -> dict[int, dict]
 
 
 #: The names ``io.atomic_path`` gives a shard while it is written, and the folder's
-#: writability probe while it exists (pid, 8 hex digits).
+#: writability probe while it exists (pid, 8 hex digits, the host's tag).
 _SHARD_TEMPORARY = temporary_name(r"(?:shard-\d{5}\.h5|probe)")
 
 

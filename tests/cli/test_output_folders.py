@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from optisim.errors import OptisimError
-from optisim.io import MARKER, atomic_dir, atomic_paths, check_output_folder, mark_output_folder, staged
+from optisim.io import MARKER, atomic_dir, atomic_path, atomic_paths, check_output_folder, mark_output_folder, staged
 
 from refusal import assert_refused, user_folder  # noqa: F401  (fixtures)
 
@@ -341,6 +341,37 @@ def test_only_a_dead_writers_stage_of_this_host_is_cleared(tmp_path):
         (new / "a.txt").write_text("new a")
     assert not stale.exists() and all(k.is_dir() for k in kept)
     assert (out / f".staged.tmp-{dead}-0000eeee").is_file() and (out / "a.txt").read_text() == "new a"
+
+def test_the_next_write_of_a_file_clears_the_temporary_a_writer_killed_outright_left(tmp_path):
+    import hashlib
+    import socket
+
+    target = tmp_path / "result.json"
+    target.write_text("old")
+    child = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; from optisim.io import atomic_path\n"
+        "with atomic_path(sys.argv[1]) as tmp:\n"
+        "    tmp.write_text('half'); print(tmp.name, flush=True); time.sleep(120)\n"), str(target)],
+        env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.PIPE, text=True)
+    try:
+        left = tmp_path / child.stdout.readline().strip()
+    finally:
+        child.kill()
+        child.wait()
+    assert left.read_text() == "half" and target.read_text() == "old"
+    tag = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+    other = "0" * 8 if tag != "0" * 8 else "1" * 8
+    kept = [tmp_path / f".result.json.tmp-{os.getpid()}-0000aaaa-{tag}",  # a live writer's
+            tmp_path / f".result.json.tmp-{child.pid}-0000bbbb-{other}",  # another host's (a shared disk)
+            tmp_path / f".result.json.tmp-{child.pid}-0000cccc",  # no host in its name
+            tmp_path / f".notes.tmp-{child.pid}-0000dddd-{tag}"]  # another target's
+    for path in kept:
+        path.write_text("kept")
+    with atomic_path(target) as tmp:
+        tmp.write_text("new")
+    assert not left.exists() and target.read_text() == "new"
+    assert all(path.read_text() == "kept" for path in kept)
+
 
 def test_a_run_under_nohup_outlives_a_hangup(tmp_path):
     code, err = signalled_bank_run(tmp_path, "0.3:2.5:0.02", 65, ignore_hangup, signal.SIGHUP, after=0.0, timeout=120)
