@@ -40,8 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="camera TOML designed for (e.g. from optisim calibrate psf: its focal length, mask scale and, "
                         "with --sensor crop, pixel pitch; the benchmark beside the six takes it too); --focus still "
                         "sets the focus distance")
-    a.add_argument("--init", choices=["random", "w", "levin"], default="random",
-                   help="starting mask (default random)")
+    a.add_argument("--init", default="random", metavar="MASK",
+                   help="starting mask: random (default), a built-in (w, levin, zhou1, ...) or a mask file, such as "
+                        "an earlier design's mask.svg to refine it; rastered on the grid")
     shape = a.add_mutually_exclusive_group()
     shape.add_argument("--grid", type=int, default=13, help="cells per side of the mask grid (default 13)")
     shape.add_argument("--free", action="store_true", help="free-form: cells one nozzle wide (21 x 21 at 0.4 mm)")
@@ -112,6 +113,7 @@ def parse_range(text: str, focus: float, focal_length: float) -> tuple[float, fl
 def settings_from(args: argparse.Namespace):
     import dataclasses
 
+    from ..apertures import load_aperture
     from ..design.grid import allowed_cells, disc_cells, free_grid
     from ..design.optimise import DesignSettings
     from ..errors import OptisimError
@@ -162,6 +164,8 @@ def settings_from(args: argparse.Namespace):
         settings = dataclasses.replace(settings, min_open_fraction=args.min_open)
     if not 1 <= args.starts <= MAX_STARTS:
         raise OptisimError(f"--starts {args.starts}: between 1 and {MAX_STARTS}")
+    if args.init != "random":
+        load_aperture(args.init)  # one line for an unknown name or an unreadable file, before any work
     if args.starts > 1 and args.init != "random":
         raise OptisimError(f"--starts {args.starts}: several starts need --init random (--init {args.init} is one mask)")
     if args.starts * settings.steps > MAX_STEPS:

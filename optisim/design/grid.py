@@ -18,10 +18,6 @@ from scipy import ndimage
 
 from ..apertures.core import FRAME_DIAMETER_MM
 
-#: Starting masks: the built-ins rastered onto the grid, or random cells.
-INITS = ("w", "levin", "random")
-
-
 def free_grid(nozzle_mm: float) -> int:
     """Cells per side when each cell is at least one nozzle wide (odd, so a cell is centred)."""
     n = int(FRAME_DIAMETER_MM // nozzle_mm)
@@ -38,16 +34,17 @@ def allowed_cells(grid: int, nozzle_mm: float) -> np.ndarray:
 
 
 def initial_grid(init: str, grid: int, nozzle_mm: float, seed: int = 0) -> np.ndarray:
-    """Transmission (grid, grid) in [0, 1] of the starting mask ``init`` (row 0 at the top)."""
+    """Transmission (grid, grid) in [0, 1] of the starting mask ``init`` (row 0 at the top):
+    ``"random"`` (each cell open with probability 1/2), or any mask :func:`load_aperture`
+    reads (a built-in name, an SVG or mesh file: an earlier design's ``mask.svg``, to refine
+    it), its open share per cell, from a raster of 8 x 8 samples per cell."""
     from ..apertures import load_aperture
 
     if init == "random":
         rng = np.random.default_rng(seed)
         start = (rng.uniform(size=(grid, grid)) < 0.5).astype(np.float64)
-    elif init in ("w", "levin"):
-        start = load_aperture(init).raster(grid * 8).reshape(grid, 8, grid, 8).mean(axis=(1, 3))
     else:
-        raise ValueError(f"init must be one of {', '.join(INITS)}, got {init!r}")
+        start = load_aperture(init).raster(grid * 8).reshape(grid, 8, grid, 8).mean(axis=(1, 3))
     return start * allowed_cells(grid, nozzle_mm)
 
 

@@ -172,6 +172,8 @@ class DesignResult:
     """Wall time of the optimisation."""
     device: str = "cpu"
     """Where the torch graph ran."""
+    start: np.ndarray | None = None
+    """The starting transmission grid: ``settings.init`` on the grid, before the logits' noise."""
 
 
 def wall_recipe(settings: DesignSettings, aperture: str = "open"):
@@ -398,7 +400,7 @@ def optimise_mask(settings: DesignSettings, sharp: list[np.ndarray], depths: np.
             if on_step is not None:
                 on_step({"stage": "score", "step": i, "l1_m": held_out[-1]})
     return DesignResult(grid_out, settings.seed, float(np.mean(held_out)), losses, snapshots,
-                        time.perf_counter() - t0, str(device))
+                        time.perf_counter() - t0, str(device), start)
 
 
 def work_units(settings: DesignSettings) -> int:
@@ -503,6 +505,7 @@ def write_design(result: DesignResult, settings: DesignSettings, out: Path,
                         "open_fraction": float(r.grid.sum() / disc_cells(settings.grid)),
                         "grid": r.grid.astype(int).tolist()} for r in starts or [result]],
             "grid": result.grid.astype(int).tolist(),
+            "start_grid": None if result.start is None else np.round(result.start, 3).tolist(),
             "open_fraction": aperture.open_fraction, "open_area_mm2": aperture.open_area_mm2,
             "printability": report.summary(), "tells_front_from_back": tells_front_from_back(aperture.raster(256)),
             "seconds": round(result.seconds, 1), "device": result.device,
