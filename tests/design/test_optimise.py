@@ -4,6 +4,7 @@ SVG that is read back exactly, and `optisim design aperture` end to end."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -268,6 +269,22 @@ def test_the_printed_mask_keeps_the_throughput_asked_for(cli, tmp_path):
     assert load_aperture(tmp_path / "d" / "mask.svg").open_fraction >= 0.45
 
 
+def test_a_design_starts_from_an_earlier_designs_mask_file(cli, tmp_path):
+    # --steps 0 writes the printable start: a printable mask comes back cell for cell
+    earlier = Path(__file__).resolve().parents[2] / "apertures" / "designed" / "far12.svg"
+    shares = load_aperture(earlier).raster(13 * 8).reshape(13, 8, 13, 8).mean(axis=(1, 3))
+    cells = shares.round()
+    assert np.allclose(shares, cells, atol=1e-6)  # far12 lies on the 13 x 13 grid
+    result = cli("design", "aperture", "--out", tmp_path / "d", "--tiny", "--steps", "0", "--init", earlier,
+                 "--no-bench")
+    assert result.code == 0, result.err
+    record = json.loads((tmp_path / "d" / "design.json").read_text())
+    assert record["settings"]["init"] == str(earlier)
+    assert np.array_equal(record["start_grid"], cells) and np.array_equal(record["grid"], cells)
+    random = cli("design", "aperture", "--out", tmp_path / "r", "--tiny", "--steps", "0", "--no-bench")
+    assert not np.array_equal(json.loads((tmp_path / "r" / "design.json").read_text())["grid"], cells)
+
+
 def test_the_thread_count_reaches_the_optimisation(cli, tmp_path, monkeypatch):
     # two designs side by side at every core each oversubscribe the cores (20x slower)
     import torch
@@ -335,6 +352,12 @@ def test_bad_design_input_is_one_line(cli, tmp_path):
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "99999"), "--steps")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--steps", "-1"), "--steps", "between 0")
     assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--starts", "0"), "--starts")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--init", "banana"), "banana",
+                          "unknown aperture")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--init", tmp_path / "no.svg"),
+                          "no.svg", "no such file")
+    assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--init", "w", "--starts", "2"),
+                          "--starts 2", "--init random")
     for value in ("0", "2"):
         assert_one_line_error(cli("design", "aperture", "--out", tmp_path / "d", "--mask-lr", value), "--mask-lr")
     for value in ("-1", "101"):
