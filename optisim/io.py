@@ -29,6 +29,7 @@ import re
 import shutil
 import signal
 import socket
+import stat
 import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -408,16 +409,19 @@ def _settle(moves: list[tuple[Path | None, Path, Path | None]], pid: int, folder
 def _durable(path: Path) -> None:
     """Flush ``path`` (a file, or a folder with everything in it) to the disk. A rename may
     reach the disk before the data it names (ext4, XFS and btrfs promise no order), so what
-    is renamed into place is flushed first; a link is left alone, and a missing path too."""
+    is renamed into place is flushed first. Only regular files and folders are opened (a
+    link is left alone, and a pipe, whose open would wait for a writer); a missing path too."""
     if path.is_symlink() or not path.exists():
         return
     if not path.is_dir():
-        _fsync(path)
+        if path.is_file():
+            _fsync(path)
         return
-    for root, folders, files in os.walk(path):
+    for root, _, files in os.walk(path):
         for name in files:
-            if not os.path.islink(os.path.join(root, name)):
-                _fsync(Path(root, name))
+            entry = Path(root, name)
+            if stat.S_ISREG(entry.lstat().st_mode):
+                _fsync(entry)
         _fsync(Path(root), folder=True)
 
 

@@ -113,3 +113,14 @@ def test_a_file_system_that_cannot_flush_is_written_as_it_allows(tmp_path, monke
     with pytest.raises(OptisimError):  # the writers' own checks still apply
         with atomic_path(tmp_path) as tmp:
             pass
+
+
+def test_a_pipe_or_a_link_in_a_new_folder_is_not_opened(tmp_path, calls):
+    # opening a pipe to flush it would wait for a writer that never comes
+    with atomic_dir(tmp_path / "out") as tmp:
+        os.mkfifo(tmp / "pipe")
+        (tmp / "data").write_text("x")
+        os.symlink(tmp / "data", tmp / "link")
+    flushed = {c[1].name for c in calls if c[0] == "fsync"}
+    assert "data" in flushed and not {"pipe", "link"} & flushed
+    assert (tmp_path / "out" / "pipe").exists()
