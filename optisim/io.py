@@ -257,7 +257,7 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
         yield [tmp]
         _durable(tmp)
         os.replace(tmp, paths[0])  # one rename is atomic by itself
-        _durable_entries(paths[0].parent)
+        _fsync(paths[0].parent, folder=True)  # the rename itself
 
 
 @contextlib.contextmanager
@@ -324,7 +324,7 @@ def _swap_together(moves: list[tuple[Path | None, Path]]) -> None:
                 if source is not None:
                     os.replace(source, target)
                     placed.append(target)
-            _durable_entries(folder)
+            _fsync(folder, folder=True)  # the renames themselves
         except BaseException:
             for target in placed:
                 _remove(target)
@@ -354,7 +354,7 @@ def _write_journal(journal: Path, folder: Path, moves: list[tuple[Path | None, P
     draft.write_text(json.dumps(record) + "\n")
     _durable(draft)
     os.replace(draft, journal)
-    _durable_entries(folder)  # the journal is on the disk before the first move it records
+    _fsync(folder, folder=True)  # the journal is on the disk before the first move it records
 
 
 def _journal_draft(journal: Path) -> Path:
@@ -423,11 +423,6 @@ def _durable(path: Path) -> None:
             if stat.S_ISREG(entry.lstat().st_mode):
                 _fsync(entry)
         _fsync(Path(root), folder=True)
-
-
-def _durable_entries(folder: Path) -> None:
-    """Flush ``folder``'s own entries (the renames into it) to the disk."""
-    _fsync(folder, folder=True)
 
 
 def _fsync(path: Path, *, folder: bool = False) -> None:
