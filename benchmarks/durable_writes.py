@@ -5,7 +5,10 @@ place and the folder it renames into. Timed here in one process, in a scratch fo
 the disk that holds the repository: a 200 kB file replaced in place (a shard, a cached
 result) and a folder of 50 such files replacing its former self (a render's frames),
 each with the flushes and, as the anchor measured in the same run, with ``os.fsync`` made
-a no-op (what the writers did before).
+a no-op (what the writers did before). And a new folder of 2000 files each written through
+``atomic_path``, as ``write_exr`` writes a sequence's frames or ``infer --exr``'s depth maps,
+against the same files written plainly into it in the same run: inside a folder being built
+a file is neither swept for nor flushed on its own, so the two should cost the same.
 
     .venv/bin/python benchmarks/durable_writes.py [--repeats 300]
 """
@@ -40,9 +43,22 @@ def one_folder(folder: Path, data: bytes, repeats: int, files: int = 50) -> floa
     return (time.perf_counter() - t) / repeats
 
 
+def many_files(folder: Path, data: bytes, files: int, each_atomic: bool) -> float:
+    t = time.perf_counter()
+    with atomic_dir(folder / "depth") as tmp:
+        for j in range(files):
+            if each_atomic:
+                with atomic_path(tmp / f"{j:05d}.exr") as part:
+                    part.write_bytes(data)
+            else:
+                (tmp / f"{j:05d}.exr").write_bytes(data)
+    return (time.perf_counter() - t) / files
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=300)
+    parser.add_argument("--files", type=int, default=2000)
     args = parser.parse_args()
     data = np.random.default_rng(0).bytes(200_000)
     flush = os.fsync
@@ -60,6 +76,13 @@ def main() -> None:
     (_, a, b), (_, c, d) = rows
     print(f"the flushes add {1e3 * (c - a):.2f} ms per file replaced and {1e3 * (d - b) / 50:.2f} ms per file "
           f"of a folder (load {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
+    with tempfile.TemporaryDirectory(dir=Path(__file__).resolve().parent.parent) as d:
+        small = data[:20_000]
+        plain = many_files(Path(d), small, args.files, each_atomic=False)
+        atomic = many_files(Path(d), small, args.files, each_atomic=True)
+    print(f"a new folder of {args.files} files of 20 kB, flushed at its swap: {1e3 * plain:.3f} ms per file "
+          f"written plainly (anchor), {1e3 * atomic:.3f} ms per file each through atomic_path "
+          f"(load {' '.join(f'{x:.2f}' for x in os.getloadavg())})")
 
 
 if __name__ == "__main__":

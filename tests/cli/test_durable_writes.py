@@ -70,6 +70,43 @@ def test_every_file_and_folder_of_a_new_folder_is_flushed_before_it_replaces_the
     assert ("fsync", tmp_path.resolve()) in calls[i + 1:]
 
 
+def test_a_file_written_inside_a_new_folder_is_flushed_once_with_the_folder(tmp_path, calls):
+    # write_exr and write_json go through atomic_path also inside a folder being built
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        with atomic_path(tmp / "depth" / "00000.exr") as part:
+            part.write_bytes(b"x" * 100)
+        written = (tmp / "depth" / "00000.exr").resolve()
+    i = rename_onto(calls, out)
+    file_flushes = [c for c in calls if c[0] == "fsync" and "00000.exr" in c[1].name]
+    assert file_flushes == [("fsync", written)]
+    assert flushed_before(calls, written, i)
+    assert (out / "depth" / "00000.exr").read_bytes() == b"x" * 100
+
+
+def test_writing_into_a_new_folder_does_not_list_it_for_each_file(tmp_path, monkeypatch):
+    # the sweep for a killed writer's temporaries lists the folder: once per file, a
+    # folder of n files would cost n^2 / 2 entries read; a new folder holds no one's
+    listed: list[Path] = []
+    scandir = os.scandir
+
+    def recording_scandir(path="."):
+        listed.append(Path(path).resolve())
+        return scandir(path)
+
+    monkeypatch.setattr(os, "scandir", recording_scandir)
+    with atomic_dir(tmp_path / "out") as tmp:
+        for i in range(20):
+            with atomic_path(tmp / f"{i:05d}.exr") as part:
+                part.write_bytes(b"x")
+        inside = tmp.resolve()
+    assert listed.count(inside) == 1  # the swap's flush walks it once
+    assert len(list((tmp_path / "out").glob("*.exr"))) == 20
+    with atomic_path(tmp_path / "out" / "00000.exr") as part:  # a folder in place is swept as before
+        part.write_bytes(b"y")
+    assert (tmp_path / "out").resolve() in listed
+
+
 def test_the_journal_is_on_the_disk_before_the_old_entry_is_set_aside(tmp_path, calls):
     (tmp_path / "mask.svg").write_text("old")
     with staged(tmp_path, ["mask.svg"]) as stage:
