@@ -251,17 +251,19 @@ def atomic_paths(*paths: str | Path) -> Iterator[list[Path]]:
         with staged(paths[0].parent, [p.name for p in paths]) as stage:
             yield [stage / p.name for p in paths]
         return
-    building = _inside_own_temporary(paths[0])
-    with _unlinked(_temporary_sibling(paths[0])) as tmp:
-        ensure_writable_dir(paths[0].parent)
-        if not building:
-            _clear_stale_siblings(paths[0])
+    target = paths[0]
+    with _unlinked(_temporary_sibling(target)) as tmp:
+        if _inside_own_temporary(target):  # flushed with its folder
+            target.parent.mkdir(parents=True, exist_ok=True)  # inside a folder this process made
+            yield [tmp]
+            os.replace(tmp, target)
+            return
+        ensure_writable_dir(target.parent)
+        _clear_stale_siblings(target)
         yield [tmp]
-        if not building:
-            _durable(tmp)
-        os.replace(tmp, paths[0])  # one rename is atomic by itself
-        if not building:
-            _fsync(paths[0].parent, folder=True)  # the rename itself
+        _durable(tmp)
+        os.replace(tmp, target)  # one rename is atomic by itself
+        _fsync(target.parent, folder=True)  # the rename itself
 
 
 @contextlib.contextmanager
@@ -445,9 +447,10 @@ def _fsync(path: Path, *, folder: bool = False) -> None:
 def _inside_own_temporary(path: Path) -> bool:
     """``path`` lies inside a folder this process is building (:func:`atomic_dir`,
     :func:`staged`): nothing there is in place until the folder is, the folder's swap
-    flushes all of it (:func:`_durable`), and no one else's temporary can be in it, so a
-    file written there needs neither the sweep nor flushes of its own (the sweep lists the
-    folder, which grows with every file: a window's depth map of ``infer --exr``)."""
+    flushes all of it (:func:`_durable`), no one else's temporary can be in it and this
+    process could write it, so a file written there needs neither the probe, the sweep nor
+    flushes of its own (the sweep lists the folder, which grows with every file: a window's
+    depth map of ``infer --exr``)."""
     return any(_is_temporary_of(folder, os.getpid()) for folder in path.parents)
 
 
