@@ -1,6 +1,6 @@
 """``optisim infer`` end to end: windows per second on one CPU core at 320 x 180 and 1280 x 720.
 
-    .venv/bin/python benchmarks/infer.py [--windows 100 100 20]
+    .venv/bin/python benchmarks/infer.py [--windows 100 100 20] [--exr]
 
 For each case, the network of a recipe (at 320 x 180 ``nightsight_small``, the small camera's,
 whose first level runs at full resolution, and ``nightsight``, whose stem halves it; at
@@ -11,7 +11,8 @@ per pixel per window, in blobs) is written, and ``optisim infer REC --model M.on
 and the preview GIF, timing.csv), pinned to one core. Printed: the command's own windows/s
 (its loop, without interpreter start-up), the wall time of the whole command, and the
 anchor measured in the same run: the network alone in onnxruntime on one thread (best of 5),
-the ceiling any inference loop could reach.
+the ceiling any inference loop could reach. ``--exr`` adds the float EXR depth map of
+each window (``infer --exr``), written into the output folder as it is built.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--windows", type=int, nargs=3, default=[100, 100, 20],
                         help="windows of each case (320x180 small, 320x180 nightsight, 1280x720)")
+    parser.add_argument("--exr", action="store_true", help="also write each window's EXR depth map")
     args = parser.parse_args()
     core = sorted(os.sched_getaffinity(0))[0]
     print(f"load average {os.getloadavg()[0]:.1f}; pinned to core {core}")
@@ -88,7 +90,8 @@ def main() -> None:
             n_events = recording(rec, h, w, windows)
             start = time.perf_counter()
             subprocess.run(["taskset", "-c", str(core), sys.executable, "-m", "optisim.cli", "infer", str(rec),
-                            "--model", str(onnx), "--threads", "1", "--out", str(tmp / f"out-{recipe}-{size}")],
+                            "--model", str(onnx), "--threads", "1", "--out", str(tmp / f"out-{recipe}-{size}"),
+                            *(["--exr"] if args.exr else [])],
                            check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
             wall = time.perf_counter() - start
             info = json.loads((tmp / f"out-{recipe}-{size}" / "infer.json").read_text())
