@@ -8,7 +8,8 @@ each with the flushes and, as the anchor measured in the same run, with ``os.fsy
 a no-op (what the writers did before). And a new folder of 2000 files each written through
 ``atomic_path``, as ``write_exr`` writes a sequence's frames or ``infer --exr``'s depth maps,
 against the same files written plainly into it in the same run: inside a folder being built
-a file is neither swept for nor flushed on its own, so the two should cost the same.
+a file is neither swept for nor flushed on its own, so what remains between the two is the
+temporary name and its rename.
 
     .venv/bin/python benchmarks/durable_writes.py [--repeats 300]
 """
